@@ -54,3 +54,14 @@ def test_nan_guard_stops_and_keeps_last_good_checkpoint(tmp_path, helpers):
     train_and_evaluate(_cfg(helpers, 4), work, model=_model(helpers, helpers.MLPDenoiser(nan_output=True)), episodes=data)
   assert sorted(os.listdir(os.path.join(work, "checkpoints"))) == ["2"]
   assert checkpoint.make_manager(work, _cfg(helpers, 4)).latest_step() == 2
+
+
+@pytest.mark.skipif(jax.default_backend() == "gpu", reason="checks the error off a GPU")
+def test_cudnn_attention_off_gpu_is_a_clear_error(helpers):
+  from unipi_jax.training import networks
+  c = helpers.planner_cfg(num_steps=1)
+  c.model.overrides.attention_impl = "cudnn"
+  with pytest.raises(ValueError, match="attention_impl='cudnn' needs a CUDA GPU"):
+    networks.unet_config(c)
+  c.model.overrides.attention_impl = None
+  assert networks.unet_config(c).attention_impl is None

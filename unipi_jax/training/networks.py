@@ -23,6 +23,9 @@ def unet_config(config):
   from unipi_jax.models.configs import get_unet_config
   overrides = dict(config.model.overrides)
   overrides = {k: v for k, v in overrides.items() if v is not None}
+  if overrides.get("attention_impl") == "cudnn" and jax.default_backend() != "gpu":
+    raise ValueError(f"model.overrides.attention_impl='cudnn' needs a CUDA GPU, but JAX's backend "
+                     f"is {jax.default_backend()!r}; set it to None (XLA attention) here")
   return get_unet_config(config.model.name, temporal_sr=config.kind == "tsr", **overrides)
 
 
