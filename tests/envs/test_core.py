@@ -16,16 +16,6 @@ B = 4
 
 
 @pytest.fixture(scope="module")
-def env():
-  return envs.make("blocks")
-
-
-@pytest.fixture(scope="module")
-def fns(env):
-  return jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
-
-
-@pytest.fixture(scope="module")
 def start(fns):
   return fns[0](jax.random.split(jax.random.PRNGKey(0), B))
 

@@ -13,22 +13,10 @@ sank 9 mm in MJX against 3 mm in C and tumbled differently: not tested here).
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
-from unipi_jax import envs
 from unipi_jax.envs import core, robot
 
 B = 4
-
-
-@pytest.fixture(scope="module")
-def env():
-  return envs.make("blocks")
-
-
-@pytest.fixture(scope="module")
-def fns(env):
-  return jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
 
 
 def _unbatch(tree, b):
