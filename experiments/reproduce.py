@@ -42,7 +42,7 @@ def _common(c):
   c.env_overrides = ml_collections.ConfigDict()
   c.frame_stride = 4          # control steps between plan frames (A.1)
   c.data = ml_collections.ConfigDict(dict(episodes=64, batch=64, seed=0, split="seen",
-                                          compress=True))
+                                          compress=True, xla_flags=""))
   # train planner, TSR and IDM in three processes at once (they share one accelerator:
   # one compiles while another trains; the data stage also runs in a child process);
   # off, every stage runs one after another in this process
@@ -69,20 +69,29 @@ def quick_config():
 def gpu_config():
   """One H100: a first real run in about 10 minutes (48x64, "small" video U-Nets).
 
-  Sized from measured H100 figures (BUILD.md): demo generation ~4k episodes/s after
-  a ~90 s compile; a "small" U-Net step at batch 64 ~80 ms; the three models train
-  in parallel processes so that compiles overlap with training.
+  Sized from the H100 run of this config (BUILD.md): data ~120 s (mostly the
+  compile), training ~350 s for 1000 planner + 600 TSR + 2000 IDM updates in three
+  processes at once (a "small" planner step at batch 64: 86 ms alone, twice that
+  while the TSR trains beside it), evaluation ~110 s (mostly its compile). The
+  learning-rate warm-up is cut to 100-200 updates to suit runs this short (the
+  EMA decay warms up on its own, see training.state.ema_decay_at).
   """
   c = _common(ml_collections.ConfigDict())
   c.variant = "gpu"
   c.resolution = "48x64"
   c.parallel_train = True
   c.data.episodes, c.data.batch, c.data.compress = 4096, 4096, False
+  # the data stage's programs (physics, IK, rendering) have no convolutions or large
+  # matmuls worth autotuning; its process compiles with autotuning off
+  c.data.xla_flags = "--xla_gpu_autotune_level=0"
   train = {"log_every": 100, "checkpoint_every": 500, "sample_every": 0, "progress_bar": False}
   small = {"name": "small"}
-  c.planner = {"train": dict(train, num_steps=1000, batch_size=64), "model": small}
-  c.tsr = {"train": dict(train, num_steps=600, batch_size=32), "model": small}
-  c.idm = {"train": dict(train, num_steps=2000), "idm": {"num_episodes": 0}}
+  c.planner = {"train": dict(train, num_steps=1000, batch_size=64), "model": small,
+               "optim": {"warmup_steps": 100}}
+  c.tsr = {"train": dict(train, num_steps=400, batch_size=32), "model": small,
+           "optim": {"warmup_steps": 100}}
+  c.idm = {"train": dict(train, num_steps=2000), "idm": {"num_episodes": 0},
+           "optim": {"warmup_steps": 200}}
   c.eval.update(dict(episodes=64, batch=64, num_steps=32, tsr_num_steps=16, videos=4))
   return c
 
@@ -193,13 +202,18 @@ def run_stage_processes(workdir, name, sets, kinds):
   """Runs `--stage KIND` for every kind in its own process, all at once; waits for all.
 
   Each child logs to DIR/KIND.log and allocates accelerator memory on demand
-  (XLA_PYTHON_CLIENT_PREALLOCATE=false), so several share one device. Raises
+  (XLA_PYTHON_CLIENT_PREALLOCATE=false), so several share one device; the data
+  child also gets `data.xla_flags` appended to XLA_FLAGS. Raises
   RuntimeError naming the failed stages and their logs. Returns {kind: stage result}.
   """
   import subprocess
-  env = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false")
+  c = apply_sets(get_config(name), sets)
+  base = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false")
   procs = {}
   for kind in kinds:
+    env = dict(base)
+    if kind == "data" and c.data.xla_flags:
+      env["XLA_FLAGS"] = " ".join(f for f in (base.get("XLA_FLAGS", ""), c.data.xla_flags) if f)
     cmd = [sys.executable, "-m", "experiments.reproduce", "--workdir", workdir, "--config", name,
            "--stage", kind] + [f"--set={item}" for item in sets]
     log = open(os.path.join(workdir, f"{kind}.log"), "w")
@@ -256,6 +270,9 @@ def write_report(workdir, c, name, stages, seconds, results):
 def run(workdir, name="quick", sets=()):
   """Runs every stage into `workdir`; returns the report path."""
   c = apply_sets(get_config(name), sets)
+  if c.data.xla_flags and not c.parallel_train:
+    raise ValueError(f"data.xla_flags={c.data.xla_flags!r} needs parallel_train=true (only then "
+                     "does the data stage run in a process of its own)")
   os.makedirs(workdir, exist_ok=True)
   stages, seconds, t_all = {}, {}, time.perf_counter()
   plan = ["data"] + (["train"] if c.parallel_train else list(TRAIN_STAGES)) + ["eval"]

@@ -62,6 +62,7 @@ def base_config(kind):
   c.optim.eps = 1e-8
   c.optim.weight_decay = 0.0
   c.optim.ema_decay = 0.9999
+  c.optim.ema_warmup = True       # decay min(ema_decay, (1+step)/(10+step)): see training.state
 
   c.train = ml_collections.ConfigDict()
   c.train.batch_size = 2048       # A.1

@@ -64,3 +64,36 @@ def test_unknown_setting_is_rejected():
     reproduce.training_config("idm", "tiny", dict(c.idm, bogus=1), "/nonexistent", 4)
   t = reproduce.training_config("idm", "tiny", c.idm, "/data", 4)
   assert (t.idm.frame_gap, t.idm.action_offset, t.optim.lr, t.data.dir) == (4, 3, 0.01, "/data")
+
+
+def test_data_process_gets_its_xla_flags(tmp_path, monkeypatch):
+  import subprocess
+  envs = {}
+
+  class FakeProcess:
+    def __init__(self, cmd, stdout, stderr, env):
+      envs[cmd[cmd.index("--stage") + 1]] = env
+
+    def wait(self):
+      return 0
+
+  monkeypatch.setattr(subprocess, "Popen", FakeProcess)
+  monkeypatch.setenv("XLA_FLAGS", "--xla_dump_to=/tmp/x")
+  for kind in ("data", "idm"):
+    reproduce._record(str(tmp_path), kind, {"kind": kind})
+  out = reproduce.run_stage_processes(str(tmp_path), "gpu", [], ["data", "idm"])
+  assert envs["data"]["XLA_FLAGS"] == "--xla_dump_to=/tmp/x --xla_gpu_autotune_level=0"
+  assert envs["idm"]["XLA_FLAGS"] == "--xla_dump_to=/tmp/x"
+  assert envs["data"]["XLA_PYTHON_CLIENT_PREALLOCATE"] == "false"
+  assert out == {"data": {"kind": "data"}, "idm": {"kind": "idm"}}
+  with pytest.raises(ValueError, match="needs parallel_train=true"):
+    reproduce.run(str(tmp_path / "w"), "quick", ["data.xla_flags=--xla_gpu_autotune_level=0"])
+  assert not os.path.exists(tmp_path / "w")
+
+
+def test_gpu_config_trains_past_its_warmup():
+  c = reproduce.get_config("gpu")
+  for kind in ("planner", "tsr", "idm"):
+    t = reproduce.training_config(kind, c.variant, c[kind], "/data", c.frame_stride)
+    assert t.optim.warmup_steps <= t.train.num_steps // 4, kind
+    assert t.optim.ema_warmup, kind

@@ -40,3 +40,24 @@ def test_bad_decay_is_refused(helpers):
   c.optim.decay = "linear"
   with pytest.raises(ValueError, match="optim.decay='linear'"):
     make_schedule(c)
+
+
+def test_ema_decay_warmup_hand_values():
+  from unipi_jax.training.state import ema_decay_at
+  # min(0.999, (1 + s) / (10 + s)): 0.1, 0.5 at s=8, 0.9 at s=80, capped at 0.999 from s=8990
+  got = [float(ema_decay_at(s, 0.999)) for s in (0, 8, 80, 8990, 100_000)]
+  np.testing.assert_allclose(got, [0.1, 0.5, 0.9, 0.999, 0.999], rtol=1e-6)
+  assert float(ema_decay_at(0, 0.999, warmup=False)) == pytest.approx(0.999)
+
+
+def test_ema_follows_params_with_warmup():
+  import optax
+  from unipi_jax.training.state import TrainState, ema_decay_at
+  # SGD(lr=1) on the constant gradient -1: params p_k = k; ema_k = d_k ema_{k-1} + (1 - d_k) p_k.
+  state = TrainState.create(params={"w": jnp.zeros(())}, tx=optax.sgd(1.0), rng=jnp.zeros(2, jnp.uint32))
+  for _ in range(3):
+    state = state.apply_gradients({"w": -jnp.ones(())},
+                                  ema_decay=ema_decay_at(state.step, 0.999))
+  # d = 0.1, 2/11, 3/12: ema = 0.9; 2/11*0.9 + 9/11*2 = 1.8; 0.25*1.8 + 0.75*3 = 2.7
+  np.testing.assert_allclose(float(state.ema_params["w"]), 2.7, rtol=1e-6)
+  np.testing.assert_allclose(float(state.params["w"]), 3.0)

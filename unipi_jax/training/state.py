@@ -34,7 +34,10 @@ class TrainState:
                opt_state=tx.init(params), rng=rng, tx=tx)
 
   def apply_gradients(self, grads, *, ema_decay):
-    """One optimizer update followed by an EMA update; returns the new state."""
+    """One optimizer update followed by an EMA update; returns the new state.
+
+    `ema_decay`: a float or a traced scalar (see `ema_decay_at`).
+    """
     updates, opt_state = self.tx.update(grads, self.opt_state, self.params)
     params = optax.apply_updates(self.params, updates)
     ema = jax.tree.map(lambda e, p: ema_decay * e + (1.0 - ema_decay) * p,
@@ -50,6 +53,20 @@ class TrainState:
   def from_items(self, items):
     """A state like `self` holding the arrays of `items` (see `to_items`)."""
     return self.replace(**items)
+
+
+def ema_decay_at(step, decay, warmup=True):
+  """The EMA decay for the update taken at `step` (0 for the first update).
+
+  With `warmup`, `min(decay, (1 + step) / (10 + step))`: 0.1 at the first update,
+  0.5 at step 8, 0.9 at step 80, 0.99 at step 890, so that the average forgets
+  the random initialisation in short runs (with a fixed 0.999 the initial
+  parameters still weigh 0.999**1000 = 37% after 1000 updates). Without it, `decay`.
+  """
+  if not warmup:
+    return jnp.asarray(decay, jnp.float32)
+  step = jnp.asarray(step, jnp.float32)
+  return jnp.minimum(jnp.float32(decay), (1.0 + step) / (10.0 + step))
 
 
 def step_rng(state):

@@ -16,7 +16,7 @@ from unipi_jax.diffusion.objectives import diffusion_loss
 from unipi_jax.diffusion.schedules import cosine_schedule
 from unipi_jax.training import batches
 from unipi_jax.training.modules import to_float
-from unipi_jax.training.state import step_rng
+from unipi_jax.training.state import ema_decay_at, step_rng
 
 TEXT_KEYS = ("text_ids", "text", "text_mask")
 
@@ -73,7 +73,8 @@ def make_train_step(config, model, lr_schedule):
   def train_step(state, batch):
     rng = step_rng(state)
     (value, aux), grads = jax.value_and_grad(loss, has_aux=True)(state.params, batch, rng)
-    new_state = state.apply_gradients(grads, ema_decay=config.optim.ema_decay)
+    decay = ema_decay_at(state.step, config.optim.ema_decay, config.optim.ema_warmup)
+    new_state = state.apply_gradients(grads, ema_decay=decay)
     metrics = {"loss": value, "grad_norm": optax.tree.norm(grads),
                "lr": lr_schedule(state.step), **aux}
     return new_state, metrics
