@@ -9,6 +9,8 @@ Stages (each resumable; rerunning the command continues where it stopped):
   2. planner   coarse first-frame + text video diffusion         -> DIR/planner
      tsr       temporal super-resolution                         -> DIR/tsr
      idm       inverse dynamics on frame pairs 4 steps apart     -> DIR/idm
+     (eval_compile, with parallel_train: the evaluation program compiled from
+      parameter shapes into the persistent cache while the models train)
   3. eval      open-loop UniPi on fresh scenes, seen and novel   -> DIR/eval_unipi
   4. report    DIR/report.md (+ report.json), plan/rollout GIFs
 
@@ -49,7 +51,10 @@ def _common(c):
   c.parallel_train = False
   c.eval = ml_collections.ConfigDict(dict(
       episodes=8, batch=8, seed=100, guidance_weight=1.0, sampler="ddim", num_steps=8,
-      tsr_num_steps=4, replan_every=0, action_mode="interpolate", videos=3))
+      tsr_num_steps=4, replan_every=0, action_mode="interpolate", videos=3,
+      # with parallel_train: compile the evaluation in a fourth process while the models
+      # train (from parameter shapes), so that the eval stage loads it from the cache
+      precompile=True))
   return c
 
 
@@ -198,17 +203,25 @@ def stage_train(c, workdir, kind):
   return _record(workdir, kind, {"dir": os.path.join(workdir, kind), "steps": int(state.step)})
 
 
-def run_stage_processes(workdir, name, sets, kinds):
+def run_stage_processes(workdir, name, sets, kinds, optional=()):
   """Runs `--stage KIND` for every kind in its own process, all at once; waits for all.
 
-  Each child logs to DIR/KIND.log and allocates accelerator memory on demand
-  (XLA_PYTHON_CLIENT_PREALLOCATE=false), so several share one device; the data
-  child also gets `data.xla_flags` appended to XLA_FLAGS. Raises
-  RuntimeError naming the failed stages and their logs. Returns {kind: stage result}.
+  Each child logs to DIR/KIND.log, allocates accelerator memory on demand
+  (XLA_PYTHON_CLIENT_PREALLOCATE=false), so several share one device, and uses
+  this process's persistent compilation cache (JAX_COMPILATION_CACHE_DIR); the
+  data child also gets `data.xla_flags` appended to XLA_FLAGS. Raises
+  RuntimeError naming the failed stages and their logs, except for those in
+  `optional`, whose failure is only reported (they are then left out of the
+  result). Returns {kind: stage result}.
   """
   import subprocess
+
+  import jax
   c = apply_sets(get_config(name), sets)
   base = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false")
+  cache = jax.config.jax_compilation_cache_dir
+  if cache:
+    base["JAX_COMPILATION_CACHE_DIR"] = os.path.abspath(cache)
   procs = {}
   for kind in kinds:
     env = dict(base)
@@ -222,30 +235,74 @@ def run_stage_processes(workdir, name, sets, kinds):
   for kind, (proc, log) in procs.items():
     code = proc.wait()
     log.close()
-    print(f"[reproduce] {kind} process exited with {code}", flush=True)
+    print(f"[reproduce] {kind} process exited with {code}"
+          + (f" (optional; see {os.path.join(workdir, kind + '.log')})" if code and kind in optional
+             else ""), flush=True)
     if code:
       failed.append(kind)
-  if failed:
-    logs = ", ".join(os.path.join(workdir, f"{k}.log") for k in failed)
-    raise RuntimeError(f"training stage(s) {failed} failed; see {logs}")
+  fatal = [k for k in failed if k not in optional]
+  if fatal:
+    logs = ", ".join(os.path.join(workdir, f"{k}.log") for k in fatal)
+    raise RuntimeError(f"stage(s) {fatal} failed; see {logs}")
   out = {}
   for kind in kinds:
-    with open(_stage_json(workdir, kind)) as f:
-      out[kind] = json.load(f)
+    if kind not in failed:
+      with open(_stage_json(workdir, kind)) as f:
+        out[kind] = json.load(f)
   return out
 
 
-def stage_eval(c, workdir):
+def _eval_args(c):
   from unipi_jax.planning import ExecutionConfig, SampleConfig
   e = c.eval
-  results = runner.evaluate_workdir(
-      workdir, policy="unipi", episodes=e.episodes, batch_size=e.batch, seed=e.seed,
+  return dict(
+      policy="unipi", episodes=e.episodes, batch_size=e.batch, seed=e.seed,
       coarse_sampling=SampleConfig(e.guidance_weight, e.sampler, e.num_steps),
       tsr_sampling=SampleConfig(e.guidance_weight, e.sampler, e.tsr_num_steps),
       execution=ExecutionConfig(frame_stride=c.frame_stride, action_mode=e.action_mode,
-                                replan_every=e.replan_every if e.replan_every > 0 else 10**9),
-      max_videos=e.videos)
+                                replan_every=e.replan_every if e.replan_every > 0 else 10**9))
+
+
+def stage_eval(c, workdir):
+  """Evaluates; returns the results, with how much compile time the persistent cache saved."""
+  from jax import monitoring
+  saved = []
+
+  def listen(event, seconds, **kwargs):
+    if event == "/jax/compilation_cache/compile_time_saved_sec":
+      saved.append(seconds)
+  monitoring.register_event_duration_secs_listener(listen)
+  try:
+    results = runner.evaluate_workdir(workdir, max_videos=c.eval.videos, **_eval_args(c))
+  finally:
+    monitoring.unregister_event_duration_listener(listen)
+  results["compile_s_saved_by_cache"] = float(sum(saved))
   return results
+
+
+def _wait_for(paths, timeout_s, poll_s=2.0):
+  t0 = time.perf_counter()
+  while not all(os.path.exists(p) for p in paths):
+    if time.perf_counter() - t0 > timeout_s:
+      missing = [p for p in paths if not os.path.exists(p)]
+      raise TimeoutError(f"waited {timeout_s:.0f} s for {missing}")
+    time.sleep(poll_s)
+
+
+def stage_eval_compile(c, workdir, timeout_s=3600.0):
+  """Compiles the evaluation program into the persistent cache while the models train.
+
+  Waits until each training run has written its config and tokenizer (at its
+  start), then lowers the evaluation with parameter shapes only and compiles it.
+  """
+  from unipi_jax.training import checkpoint, inputs as inputs_lib
+  need = [os.path.join(workdir, k, checkpoint.CONFIG_FILE) for k in TRAIN_STAGES]
+  need += [os.path.join(workdir, k, inputs_lib.TOKENIZER_FILE) for k in ("planner", "tsr")]
+  _wait_for(need, timeout_s)
+  t0 = time.perf_counter()
+  runner.lower_workdir(workdir, **_eval_args(c)).compile()
+  return _record(workdir, "eval_compile", {"compiled": True,
+                                           "seconds": time.perf_counter() - t0})
 
 
 def write_report(workdir, c, name, stages, seconds, results):
@@ -258,12 +315,15 @@ def write_report(workdir, c, name, stages, seconds, results):
               **{f"{k} updates": stages[k]["steps"] for k in ("planner", "tsr", "idm")},
               **results["settings"]}
   timing = "Stage wall times (s): " + ", ".join(f"{k} {v:.0f}" for k, v in seconds.items())
+  timing += (f"; the evaluation loaded {results['compile_s_saved_by_cache']:.0f} s of compilation "
+             "from the persistent cache")
   md = report_lib.report_markdown("UniPi main job", results["markdown_table"], settings, videos,
                                   timing)
   report_lib.atomic_write_bytes(os.path.join(workdir, REPORT_MD), md.encode())
   report_lib.write_json(os.path.join(workdir, REPORT_JSON), {
       "config_name": name, "config": json.loads(c.to_json()), "stages": stages,
-      "seconds": seconds, "results": {k: results[k] for k in ("table", "settings", "episodes")}})
+      "seconds": seconds, "eval_compile_s_saved_by_cache": results["compile_s_saved_by_cache"],
+      "results": {k: results[k] for k in ("table", "settings", "episodes")}})
   return os.path.join(workdir, REPORT_MD)
 
 
@@ -288,7 +348,10 @@ def run(workdir, name="quick", sets=()):
     elif stage == "eval":
       results = stage_eval(c, workdir)
     elif stage == "train":
-      stages.update(run_stage_processes(workdir, name, sets, TRAIN_STAGES))
+      # the evaluation compiles beside the training when eval.precompile is on
+      extra = ("eval_compile",) if c.eval.precompile else ()
+      stages.update(run_stage_processes(workdir, name, sets, TRAIN_STAGES + extra,
+                                        optional=extra))
     else:
       stages[stage] = stage_train(c, workdir, stage)
     seconds[stage] = time.perf_counter() - t0
@@ -307,8 +370,9 @@ def main(argv=None):
   p.add_argument("--config", default="quick", choices=sorted(CONFIGS))
   p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                  help="override a setting, e.g. eval.episodes=32 or planner.train.num_steps=500")
-  p.add_argument("--stage", default=None, choices=("data",) + TRAIN_STAGES,
-                 help="run only this stage (training stages need DIR/data) and exit")
+  p.add_argument("--stage", default=None, choices=("data",) + TRAIN_STAGES + ("eval_compile",),
+                 help="run only this stage (training stages need DIR/data; eval_compile waits for "
+                      "the training runs to start) and exit")
   p.add_argument("--no_compile_cache", action="store_true",
                  help="do not keep XLA compilations in DIR/.jax_cache (reused when resuming)")
   a = p.parse_args(sys.argv[1:] if argv is None else argv)
@@ -320,7 +384,11 @@ def main(argv=None):
   if a.stage:
     c = apply_sets(get_config(a.config), a.set)
     os.makedirs(a.workdir, exist_ok=True)
-    return stage_data(c, a.workdir) if a.stage == "data" else stage_train(c, a.workdir, a.stage)
+    if a.stage == "data":
+      return stage_data(c, a.workdir)
+    if a.stage == "eval_compile":
+      return stage_eval_compile(c, a.workdir)
+    return stage_train(c, a.workdir, a.stage)
   return run(a.workdir, a.config, a.set)
 
 

@@ -41,6 +41,23 @@ def test_main_job_writes_report(workdir):
   assert os.path.getsize(os.path.join(workdir, "eval_unipi", "novel_00.gif")) > 0
   settings = rep["results"]["settings"]
   assert settings["horizon"] == 20 and settings["plan_actions"] == 20
+  # the evaluation was compiled beside the training, and loaded from the cache
+  assert rep["stages"]["eval_compile"]["compiled"] is True
+  assert rep["eval_compile_s_saved_by_cache"] > 0
+
+
+@pytest.mark.slow
+def test_precompiled_evaluation_is_the_evaluated_program(workdir):
+  # the program compiled from parameter shapes (eval_compile, before any checkpoint)
+  # lowers to the same module as the one evaluated with the restored parameters,
+  # so the evaluation finds it in the persistent cache
+  from unipi_jax.eval import runner
+  args = reproduce._eval_args(reproduce.apply_sets(reproduce.get_config("quick"), TINY))
+  shapes_only = runner.lower_workdir(workdir, abstract=True, **args).as_text()
+  restored = runner.lower_workdir(workdir, abstract=False, **args).as_text()
+  assert shapes_only == restored
+  other = dict(args, batch_size=args["batch_size"] + 1)
+  assert runner.lower_workdir(workdir, abstract=True, **other).as_text() != shapes_only
 
 
 @pytest.mark.slow

@@ -63,8 +63,14 @@ def build_module(config, tokenizer):
   return networks.build_model(config, types.SimpleNamespace(tokenizer=tokenizer))
 
 
-def load_model(workdir: str, frame_shape=(48, 64, 3), step: Optional[int] = None) -> LoadedModel:
-  """Restores the EMA parameters of the latest (or `step`) checkpoint of `workdir`."""
+def load_model(workdir: str, frame_shape=(48, 64, 3), step: Optional[int] = None,
+               abstract: bool = False) -> LoadedModel:
+  """Restores the EMA parameters of the latest (or `step`) checkpoint of `workdir`.
+
+  With `abstract`, no checkpoint is read: `params` are ShapeDtypeStructs with the
+  sharding a restore gives (for compiling ahead of training's end; `step` is -1).
+  Needs only the run's config.json and tokenizer, written when training starts.
+  """
   from unipi_jax.text.tokenizer import Tokenizer
   from unipi_jax.training import checkpoint, inputs as inputs_lib
   from unipi_jax.training.optim import make_optimizer
@@ -84,11 +90,15 @@ def load_model(workdir: str, frame_shape=(48, 64, 3), step: Optional[int] = None
     params = module.init({"params": rng, "dropout": rng}, *args)["params"]
     return TrainState.create(params=params, tx=tx, rng=rng)
 
-  abstract = jax.eval_shape(init, jax.random.PRNGKey(0))
+  shapes = jax.eval_shape(init, jax.random.PRNGKey(0))
   one = jax.sharding.SingleDeviceSharding(jax.devices()[0])
-  shardings = jax.tree.map(lambda _: one, abstract)
+  shardings = jax.tree.map(lambda _: one, shapes)
+  if abstract:
+    params = jax.tree.map(lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s),
+                          shapes.ema_params, shardings.ema_params)
+    return LoadedModel(config, module, params, tokenizer, -1)
   manager = checkpoint.make_manager(workdir, config)
-  state, _, _ = checkpoint.restore(manager, abstract, shardings, step)
+  state, _, _ = checkpoint.restore(manager, shapes, shardings, step)
   return LoadedModel(config, module, state.ema_params, tokenizer, int(state.step))
 
 

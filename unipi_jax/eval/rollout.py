@@ -172,13 +172,32 @@ def episode_keys(seed: int, indices: np.ndarray) -> jax.Array:
   return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.asarray(indices, jnp.int32))
 
 
+@dataclasses.dataclass(frozen=True)
+class BoundJit:
+  """A jitted function with its leading arguments bound (e.g. the parameters).
+
+  Calls run `fn(*bound, *args)`; `lower(*args)` lowers the same program without
+  running it (`.compile()` on the result fills the persistent compilation cache).
+  """
+  fn: Callable
+  bound: tuple = ()
+
+  def __call__(self, *args, **kwargs):
+    return self.fn(*self.bound, *args, **kwargs)
+
+  def lower(self, *args, **kwargs):
+    return self.fn.lower(*self.bound, *args, **kwargs)
+
+
 def run_batches(episode_fn: Callable, goals: np.ndarray, batch_size: int, seed: int,
-                encode: Callable = lambda g: {}) -> Rollout:
+                encode: Callable = lambda g: {}, lower_only: bool = False) -> Rollout:
   """Runs `episode_fn(goal [B,4], keys [B], **encode(goal))` over all goals in batches of B.
 
   Episode i (the i-th goal) uses `episode_keys(seed, i)`. The last batch is
   padded by repeating its last goal (fixed shapes, one compile); padded
-  episodes are dropped. Returns host numpy arrays.
+  episodes are dropped. Returns host numpy arrays. With `lower_only`, returns
+  `episode_fn.lower(...)` of the first batch instead (the one program every
+  batch runs; `episode_fn` must then be a `BoundJit`).
   """
   goals = np.asarray(goals, np.int32)
   if len(goals) < 1 or batch_size < 1:
@@ -188,6 +207,8 @@ def run_batches(episode_fn: Callable, goals: np.ndarray, batch_size: int, seed: 
     g = goals[i:i + batch_size]
     g = np.concatenate([g, np.repeat(g[-1:], batch_size - len(g), 0)])
     keys = episode_keys(seed, np.arange(i, i + batch_size))
+    if lower_only:
+      return episode_fn.lower(jnp.asarray(g), keys, **encode(g))
     outs.append(jax.device_get(episode_fn(jnp.asarray(g), keys, **encode(g))))
   return jax.tree.map(lambda *x: np.concatenate(x, axis=0)[:len(goals)], *outs)
 

@@ -113,22 +113,22 @@ def _build_renderer(env):
 
 
 def oracle_episode_fn(env):
-  """jit((goal [B,4], keys [B]) -> Rollout) of the scripted oracle over the full episode."""
+  """jit((goal [B,4], keys [B]) -> Rollout) of the scripted oracle over the full episode (a BoundJit)."""
   from unipi_jax.envs import oracle
   _build_renderer(env)
   length = env.config.episode_length
   stride = next(s for s in (4, 2, 1) if length % s == 0)
-  return jax.jit(lambda goal, keys: rollout_lib.oracle_episodes(
+  return rollout_lib.BoundJit(jax.jit(lambda goal, keys: rollout_lib.oracle_episodes(
       env, goal, keys, num_steps=length, frame_stride=stride,
-      oracle_action=lambda st: oracle.oracle_action(env, st)))
+      oracle_action=lambda st: oracle.oracle_action(env, st))))
 
 
 def unipi_episode_fn(env, agent, params, num_actions: int):
-  """jit((goal, keys, text, tsr_text) -> Rollout) of the UniPi agent (params closed over)."""
+  """jit((goal, keys, text, tsr_text) -> Rollout) of the UniPi agent, `params` bound (a BoundJit)."""
   _build_renderer(env)
   fn = jax.jit(lambda p, goal, keys, text, tsr_text: rollout_lib.unipi_episodes(
       env, agent, p, goal, keys, text, tsr_text, num_actions=num_actions))
-  return lambda goal, keys, text, tsr_text: fn(params, goal, keys, text, tsr_text)
+  return rollout_lib.BoundJit(fn, (params,))
 
 
 def default_num_actions(env, agent) -> int:
@@ -146,6 +146,36 @@ def token_encoder(coarse, tsr):
   return encode
 
 
+def _workdir_paths(workdir, dirs):
+  paths = {k: os.path.join(workdir, k) for k in (DATA, PLANNER, TSR, IDM)}
+  paths.update(dirs or {})
+  return paths
+
+
+def _unipi(paths, env, *, coarse_sampling, tsr_sampling, execution, num_actions, use_tsr,
+           abstract=False):
+  """(episode_fn, encode, models, agent, num_actions) of the UniPi agent of `paths`."""
+  from unipi_jax.eval import agent as agent_lib
+  from unipi_jax.planning import planner as planner_lib
+  from unipi_jax.planning import policy as policy_lib
+  frame = (env.config.height, env.config.width, 3)
+  load = lambda d: agent_lib.load_model(d, frame, abstract=abstract)
+  models = {"planner": load(paths[PLANNER]), "tsr": load(paths[TSR]) if use_tsr else None,
+            "idm": load(paths[IDM])}
+  agent, params = agent_lib.make_agent(
+      models["planner"], models["tsr"], models["idm"],
+      coarse_sampling=coarse_sampling or planner_lib.SampleConfig(), tsr_sampling=tsr_sampling,
+      execution=execution or policy_lib.ExecutionConfig())
+  n = num_actions or default_num_actions(env, agent)
+  fn = unipi_episode_fn(env, agent, params, n)
+  return fn, token_encoder(models["planner"], models["tsr"]), models, agent, n
+
+
+def _check_policy(policy):
+  if policy not in ("unipi", "oracle"):
+    raise ValueError(f"policy={policy!r}; expected 'unipi' or 'oracle'")
+
+
 def evaluate_workdir(workdir: str, *, policy: str = "unipi", episodes: int = 32,
                      batch_size: int = 16, seed: int = 0, out_dir: Optional[str] = None,
                      coarse_sampling=None, tsr_sampling=None, execution=None,
@@ -159,12 +189,8 @@ def evaluate_workdir(workdir: str, *, policy: str = "unipi", episodes: int = 32,
   `out_dir` (default `workdir`/eval_<policy>). Returns the results dict.
   """
   from unipi_jax.eval import agent as agent_lib
-  from unipi_jax.planning import planner as planner_lib
-  from unipi_jax.planning import policy as policy_lib
-  if policy not in ("unipi", "oracle"):
-    raise ValueError(f"policy={policy!r}; expected 'unipi' or 'oracle'")
-  paths = {k: os.path.join(workdir, k) for k in (DATA, PLANNER, TSR, IDM)}
-  paths.update(dirs or {})
+  _check_policy(policy)
+  paths = _workdir_paths(workdir, dirs)
   env = env_from_dataset(paths[DATA])
   out_dir = out_dir or os.path.join(workdir, f"eval_{policy}")
   settings = {"policy": policy, "env": type(env).__name__,
@@ -174,22 +200,42 @@ def evaluate_workdir(workdir: str, *, policy: str = "unipi", episodes: int = 32,
     return evaluate(oracle_episode_fn(env), env.split, out_dir, episodes=episodes,
                     batch_size=batch_size, seed=seed, splits=splits, settings=settings,
                     max_videos=max_videos, title="Scripted oracle through the evaluation harness")
-  frame = (env.config.height, env.config.width, 3)
-  coarse = agent_lib.load_model(paths[PLANNER], frame)
-  tsr = agent_lib.load_model(paths[TSR], frame) if use_tsr else None
-  idm = agent_lib.load_model(paths[IDM], frame)
-  coarse_sampling = coarse_sampling or planner_lib.SampleConfig()
-  agent, params = agent_lib.make_agent(coarse, tsr, idm, coarse_sampling=coarse_sampling,
-                                       tsr_sampling=tsr_sampling,
-                                       execution=execution or policy_lib.ExecutionConfig())
-  n = num_actions or default_num_actions(env, agent)
+  fn, encode, models, agent, n = _unipi(
+      paths, env, coarse_sampling=coarse_sampling, tsr_sampling=tsr_sampling,
+      execution=execution, num_actions=num_actions, use_tsr=use_tsr)
+  used = [(k, m) for k, m in models.items() if m]
   settings.update(
-      coarse_sampling=str(agent.coarse), tsr_sampling=str(agent.tsr) if tsr else "none",
+      coarse_sampling=str(agent.coarse), tsr_sampling=str(agent.tsr) if use_tsr else "none",
       execution=str(agent.execution), plan_actions=n, horizon=agent.planner.horizon,
-      train_steps={k: m.step for k, m in (("planner", coarse), ("tsr", tsr), ("idm", idm)) if m},
-      params={k: agent_lib.count_params(m.params)
-              for k, m in (("planner", coarse), ("tsr", tsr), ("idm", idm)) if m})
-  return evaluate(unipi_episode_fn(env, agent, params, n), env.split, out_dir, episodes=episodes,
-                  batch_size=batch_size, seed=seed, encode=token_encoder(coarse, tsr),
-                  splits=splits, settings=settings, max_videos=max_videos,
+      train_steps={k: m.step for k, m in used},
+      params={k: agent_lib.count_params(m.params) for k, m in used})
+  return evaluate(fn, env.split, out_dir, episodes=episodes, batch_size=batch_size, seed=seed,
+                  encode=encode, splits=splits, settings=settings, max_videos=max_videos,
                   title="UniPi: task completion on seen and novel instructions")
+
+
+def lower_workdir(workdir: str, *, policy: str = "unipi", episodes: int = 32,
+                  batch_size: int = 16, seed: int = 0, coarse_sampling=None,
+                  tsr_sampling=None, execution=None, num_actions: Optional[int] = None,
+                  splits=("seen", "novel"), dirs: Optional[dict] = None, use_tsr: bool = True,
+                  abstract: bool = True):
+  """The lowered program `evaluate_workdir` with the same arguments runs (`jax.stages.Lowered`).
+
+  With `abstract` (UniPi), the models' parameters are shapes only: this works as
+  soon as the training runs have written their config and tokenizer, before any
+  checkpoint exists. `.compile()` on the result fills the persistent compilation
+  cache, from which the evaluation then loads its program (see experiments/reproduce).
+  """
+  _check_policy(policy)
+  paths = _workdir_paths(workdir, dirs)
+  env = env_from_dataset(paths[DATA])
+  if policy == "oracle":
+    fn, encode = oracle_episode_fn(env), lambda g: {}
+  else:
+    fn, encode, _, _, _ = _unipi(
+        paths, env, coarse_sampling=coarse_sampling, tsr_sampling=tsr_sampling,
+        execution=execution, num_actions=num_actions, use_tsr=use_tsr, abstract=abstract)
+  if episodes < 1:
+    raise ValueError(f"episodes={episodes}; expected >= 1")
+  drawn = rollout_lib.sample_goals(rollout_lib.split_goals(env.split, splits[0]), episodes, seed)
+  return rollout_lib.run_batches(fn, drawn, batch_size, seed, encode, lower_only=True)
