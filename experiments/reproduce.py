@@ -212,7 +212,8 @@ def run_stage_processes(workdir, name, sets, kinds, optional=()):
   data child also gets `data.xla_flags` appended to XLA_FLAGS. Raises
   RuntimeError naming the failed stages and their logs, except for those in
   `optional`, whose failure is only reported (they are then left out of the
-  result). Returns {kind: stage result}.
+  result); when a required stage fails, the optional ones still running are
+  terminated. Returns {kind: stage result}.
   """
   import subprocess
 
@@ -231,15 +232,24 @@ def run_stage_processes(workdir, name, sets, kinds, optional=()):
            "--stage", kind] + [f"--set={item}" for item in sets]
     log = open(os.path.join(workdir, f"{kind}.log"), "w")
     procs[kind] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env), log)
-  failed = []
-  for kind, (proc, log) in procs.items():
-    code = proc.wait()
-    log.close()
-    print(f"[reproduce] {kind} process exited with {code}"
-          + (f" (optional; see {os.path.join(workdir, kind + '.log')})" if code and kind in optional
-             else ""), flush=True)
-    if code:
-      failed.append(kind)
+  failed, running = [], dict(procs)
+  while running:
+    for kind, (proc, log) in list(running.items()):
+      code = proc.poll()
+      if code is None:
+        continue
+      log.close()
+      del running[kind]
+      print(f"[reproduce] {kind} process exited with {code}"
+            + (f" (optional; see {os.path.join(workdir, kind + '.log')})"
+               if code and kind in optional else ""), flush=True)
+      if code:
+        failed.append(kind)
+        if kind not in optional:   # e.g. eval_compile would wait for a run that never starts
+          for other in running:
+            if other in optional:
+              running[other][0].terminate()
+    time.sleep(0.5)
   fatal = [k for k in failed if k not in optional]
   if fatal:
     logs = ", ".join(os.path.join(workdir, f"{k}.log") for k in fatal)

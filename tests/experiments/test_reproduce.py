@@ -91,7 +91,7 @@ def test_data_process_gets_its_xla_flags(tmp_path, monkeypatch):
     def __init__(self, cmd, stdout, stderr, env):
       envs[cmd[cmd.index("--stage") + 1]] = env
 
-    def wait(self):
+    def poll(self):
       return 0
 
   monkeypatch.setattr(subprocess, "Popen", FakeProcess)
@@ -114,3 +114,34 @@ def test_gpu_config_trains_past_its_warmup():
     t = reproduce.training_config(kind, c.variant, c[kind], "/data", c.frame_stride)
     assert t.optim.warmup_steps <= t.train.num_steps // 4, kind
     assert t.optim.ema_warmup, kind
+
+
+def test_failed_stage_terminates_optional_ones(tmp_path, monkeypatch):
+  import subprocess
+  calls = []
+
+  class FakeProcess:
+    def __init__(self, cmd, stdout, stderr, env):
+      self.kind, self.code = cmd[cmd.index("--stage") + 1], None
+      if self.kind == "idm":
+        self.code = 1                         # fails at once
+      calls.append(self)
+
+    def poll(self):
+      return self.code
+
+    def terminate(self):
+      self.code = -15
+
+  monkeypatch.setattr(subprocess, "Popen", FakeProcess)
+  with pytest.raises(RuntimeError, match=r"stage\(s\) \['idm'\] failed"):
+    reproduce.run_stage_processes(str(tmp_path), "gpu", [], ["idm", "eval_compile"],
+                                  optional=("eval_compile",))
+  assert [p.code for p in calls] == [1, -15]
+  # an optional failure alone is reported, not raised, and left out of the results
+  calls.clear()
+  reproduce._record(str(tmp_path), "idm", {"kind": "idm"})
+  monkeypatch.setattr(FakeProcess, "poll", lambda self: 1 if self.kind == "eval_compile" else 0)
+  out = reproduce.run_stage_processes(str(tmp_path), "gpu", [], ["idm", "eval_compile"],
+                                      optional=("eval_compile",))
+  assert out == {"idm": {"kind": "idm"}}
