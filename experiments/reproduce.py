@@ -74,12 +74,14 @@ def quick_config():
 def gpu_config():
   """One H100: a first real run in about 10 minutes (48x64, "small" video U-Nets).
 
-  Sized from the H100 run of this config (BUILD.md): data ~120 s (mostly the
-  compile), training ~350 s for 1000 planner + 600 TSR + 2000 IDM updates in three
-  processes at once (a "small" planner step at batch 64: 86 ms alone, twice that
-  while the TSR trains beside it), evaluation ~110 s (mostly its compile). The
-  learning-rate warm-up is cut to 100-200 updates to suit runs this short (the
-  EMA decay warms up on its own, see training.state.ema_decay_at).
+  Sized from the first H100 run (BUILD.md): data ~120 s (mostly the compile),
+  training ~350 s for 1000 planner + 600 TSR + 2000 IDM updates in three processes
+  at once (a "small" planner step at batch 64: 86 ms alone, twice that while the
+  TSR trains beside it), evaluation ~110 s (mostly its compile, which now runs
+  beside the training). With the TSR at 400 updates the planner trains alone
+  sooner, which pays for its 1500. The learning-rate warm-up is cut to 100-200
+  updates to suit runs this short (the EMA decay warms up on its own, see
+  training.state.ema_decay_at).
   """
   c = _common(ml_collections.ConfigDict())
   c.variant = "gpu"
@@ -91,7 +93,7 @@ def gpu_config():
   c.data.xla_flags = "--xla_gpu_autotune_level=0"
   train = {"log_every": 100, "checkpoint_every": 500, "sample_every": 0, "progress_bar": False}
   small = {"name": "small"}
-  c.planner = {"train": dict(train, num_steps=1000, batch_size=64), "model": small,
+  c.planner = {"train": dict(train, num_steps=1500, batch_size=64), "model": small,
                "optim": {"warmup_steps": 100}}
   c.tsr = {"train": dict(train, num_steps=400, batch_size=32), "model": small,
            "optim": {"warmup_steps": 100}}
