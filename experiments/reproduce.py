@@ -74,14 +74,15 @@ def quick_config():
 def gpu_config():
   """One H100: a first real run in about 10 minutes (48x64, "small" video U-Nets).
 
-  Sized from the first H100 run (BUILD.md): data ~120 s (mostly the compile),
-  training ~350 s for 1000 planner + 600 TSR + 2000 IDM updates in three processes
-  at once (a "small" planner step at batch 64: 86 ms alone, twice that while the
-  TSR trains beside it), evaluation ~110 s (mostly its compile, which now runs
-  beside the training). With the TSR at 400 updates the planner trains alone
-  sooner, which pays for its 1500. The learning-rate warm-up is cut to 100-200
-  updates to suit runs this short (the EMA decay warms up on its own, see
-  training.state.ema_decay_at).
+  Sized from the H100 runs of this job (BUILD.md): data ~110 s (mostly the
+  compile); training ~415 s for 1500 planner + 400 TSR + 2000 IDM updates in
+  three processes at once (the four compiles together take ~170 s; a "small"
+  planner step at batch 64 is 86 ms alone, twice that while the TSR trains
+  beside it); evaluation ~45 s with its program compiled beside the training.
+  Planner 1200 and TSR 300 updates bring the total under 10 minutes; the IDM,
+  never the slowest, trains longer at a higher learning rate. The learning-rate
+  warm-up is cut to 100-200 updates to suit runs this short (the EMA decay warms
+  up on its own, see training.state.ema_decay_at).
   """
   c = _common(ml_collections.ConfigDict())
   c.variant = "gpu"
@@ -93,12 +94,12 @@ def gpu_config():
   c.data.xla_flags = "--xla_gpu_autotune_level=0"
   train = {"log_every": 100, "checkpoint_every": 500, "sample_every": 0, "progress_bar": False}
   small = {"name": "small"}
-  c.planner = {"train": dict(train, num_steps=1500, batch_size=64), "model": small,
+  c.planner = {"train": dict(train, num_steps=1200, batch_size=64), "model": small,
                "optim": {"warmup_steps": 100}}
-  c.tsr = {"train": dict(train, num_steps=400, batch_size=32), "model": small,
+  c.tsr = {"train": dict(train, num_steps=300, batch_size=32), "model": small,
            "optim": {"warmup_steps": 100}}
-  c.idm = {"train": dict(train, num_steps=2000), "idm": {"num_episodes": 0},
-           "optim": {"warmup_steps": 200}}
+  c.idm = {"train": dict(train, num_steps=6000, checkpoint_every=2000), "idm": {"num_episodes": 0},
+           "optim": {"warmup_steps": 200, "lr": 3e-4}}
   c.eval.update(dict(episodes=64, batch=64, num_steps=32, tsr_num_steps=16, videos=4))
   return c
 

@@ -1,12 +1,14 @@
 """The evaluation harness with the scripted oracle as the policy reproduces the demo
 generator's oracle: same scenes (episode keys), same frames, same success."""
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from unipi_jax.data import generate
 from unipi_jax.envs import language
 from unipi_jax.eval import rollout, runner
+from unipi_jax.planning import policy
 
 SEED, B = 3, 4
 
@@ -45,6 +47,29 @@ def test_oracle_frames_and_controls_match_generator(demos, harness):
   np.testing.assert_array_equal(harness.frames, ref["frames"][:, ::4])
   np.testing.assert_allclose(harness.controls, ref["actions"], atol=1e-6)
   assert harness.plans.shape[1] == 0
+
+
+def test_demo_labels_executed_as_plan_actions_reproduce_the_demo(env, demos):
+  """A perfect inverse dynamics: the IDM's training labels (a_{t+3} of each 4-step
+  window, the main job's action_offset = frame_stride - 1), executed the way the
+  policy executes IDM actions, solve the demo's scenes and end on its arm pose."""
+  goals, ref = demos
+  stride = 4
+  labels = jnp.asarray(ref["actions"][:, stride - 1::stride])
+  cfg = policy.ExecutionConfig(frame_stride=stride)   # the default, "interpolate"
+
+  @jax.jit
+  def replay(keys, goal, labels):
+    states = jax.vmap(env.reset)(keys, goal)
+    final, _, obs, _ = policy.execute_actions(jax.vmap(env.step), states,
+                                              jax.vmap(env.arm_qpos)(states), labels, cfg,
+                                              jax.vmap(env.arm_qpos))
+    return jax.vmap(env.success)(final), obs
+
+  success, qpos = replay(rollout.episode_keys(SEED, np.arange(B)), jnp.asarray(goals), labels)
+  assert ref["success"].all()
+  np.testing.assert_array_equal(np.asarray(success), ref["success"])
+  np.testing.assert_allclose(np.asarray(qpos), ref["qpos"][:, stride::stride], atol=1e-4)
 
 
 def test_sample_goals_stratified_and_seeded():
