@@ -12,12 +12,15 @@ interpolated pose, warm-started from the current joints, plus the phase's
 suction command. One control step = one video frame. After the schedule the
 oracle holds the home pose with suction off (no-op padding).
 
-Every phase lasts a multiple of 4 control steps, the plan frame stride (paper
-A.1), so the suction command only switches on plan frames: the inverse
-dynamics' label of a plan frame pair (the action of the pair's last control
-step) then carries every grasp and release. With the earlier 3-step paint
-release between two 4-step plan frames, replaying those labels missed the
-release and solved no scene.
+The suction command switches only at multiples of 4 control steps (steps 16,
+36, 40 and 60), the plan frame stride (paper A.1), and stays off for at least 4
+steps at each release: the inverse dynamics' label of a plan frame pair (the
+action of the pair's last control step) then carries every grasp and release.
+With the earlier 3-step paint release (steps 36-38, between two plan frames),
+replaying those labels solved no scene. Making every phase a multiple of 4
+steps instead (shorter descents, longer releases) cost about 3% oracle success
+(blocks tumbling after the release), so the durations stay close to the
+original schedule and only the suction switches are aligned.
 """
 import numpy as np
 
@@ -35,19 +38,19 @@ IK_ITERATIONS = 12
 
 # (name, duration in control steps, waypoint at the phase's end, suction on)
 PHASES = (
-    ("approach", 8, "pick_hover", False),
-    ("descend", 4, "pick", False),
-    ("grasp", 4, "pick", True),
-    ("lift", 4, "pick_hover", True),
-    ("carry_to_bowl", 12, "bowl_hover", True),
-    ("lower_in_bowl", 4, "bowl_release", True),
+    ("approach", 11, "pick_hover", False),
+    ("descend", 5, "pick", False),
+    ("grasp", 2, "pick", True),
+    ("lift", 5, "pick_hover", True),
+    ("carry_to_bowl", 8, "bowl_hover", True),
+    ("lower_in_bowl", 5, "bowl_release", True),
     ("release_paint", 4, "bowl_release", False),
-    ("regrasp", 4, "bowl_grasp", True),
-    ("lift_from_bowl", 4, "bowl_hover", True),
-    ("carry_to_box", 12, "place_hover", True),
-    ("lower_in_box", 4, "place_release", True),
-    ("release", 4, "place_release", False),
-    ("retreat", 4, "place_hover", False),
+    ("regrasp", 2, "bowl_grasp", True),
+    ("lift_from_bowl", 5, "bowl_hover", True),
+    ("carry_to_box", 8, "place_hover", True),
+    ("lower_in_box", 5, "place_release", True),
+    ("release", 2, "place_release", False),
+    ("retreat", 5, "place_hover", False),
     ("home", 8, "home", False),
 )
 WAYPOINTS = ("home", "pick_hover", "pick", "bowl_hover", "bowl_release", "bowl_grasp",
