@@ -1,6 +1,6 @@
-"""Evaluate UniPi (or the scripted oracle) on seen and novel instructions.
+"""Evaluate UniPi (or the scripted oracle, or the IDM on the oracle's video) on seen and novel instructions.
 
-  python -m experiments.evaluate --workdir DIR --episodes N [--policy unipi|oracle] [--batch B]
+  python -m experiments.evaluate --workdir DIR --episodes N [--policy unipi|oracle|idm_oracle] [--batch B]
 
 DIR is a main-job workdir (see experiments/reproduce.py): DIR/data holds the
 dataset (the environment is rebuilt from its manifest), DIR/{planner,tsr,idm}
@@ -20,7 +20,8 @@ def parse_args(argv):
                               formatter_class=argparse.RawDescriptionHelpFormatter)
   p.add_argument("--workdir", required=True)
   p.add_argument("--episodes", type=int, required=True, help="episodes per split")
-  p.add_argument("--policy", default="unipi", choices=("unipi", "oracle"))
+  p.add_argument("--policy", default="unipi", choices=runner.POLICIES,
+                 help="idm_oracle: the inverse dynamics on the oracle's video (a perfect planner)")
   p.add_argument("--batch", type=int, default=16, help="scenes per jitted batch")
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--splits", default="seen,novel")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from unipi_jax.data import generate
-from unipi_jax.envs import language
+from unipi_jax.envs import language, oracle
 from unipi_jax.eval import rollout, runner
 from unipi_jax.planning import policy
 
@@ -49,27 +49,30 @@ def test_oracle_frames_and_controls_match_generator(demos, harness):
   assert harness.plans.shape[1] == 0
 
 
-def test_demo_labels_executed_as_plan_actions_reproduce_the_demo(env, demos):
-  """A perfect inverse dynamics: the IDM's training labels (a_{t+3} of each 4-step
-  window, the main job's action_offset = frame_stride - 1), executed the way the
-  policy executes IDM actions, solve the demo's scenes and end on its arm pose."""
+def test_idm_on_oracle_video_with_the_demo_labels_reproduces_the_demo(env, demos, harness):
+  """The idm_oracle policy with a perfect inverse dynamics: an IDM that returns the
+  labels it would be trained on (a_{t+3} of each 4-step frame pair, the main job's
+  action_offset = frame_stride - 1) solves the demo's scenes through the policy's
+  executor, on the demo's frames; its "plan" is the oracle's own video."""
   goals, ref = demos
   stride = 4
-  labels = jnp.asarray(ref["actions"][:, stride - 1::stride])
-  cfg = policy.ExecutionConfig(frame_stride=stride)   # the default, "interpolate"
-
-  @jax.jit
-  def replay(keys, goal, labels):
-    states = jax.vmap(env.reset)(keys, goal)
-    final, _, obs, _ = policy.execute_actions(jax.vmap(env.step), states,
-                                              jax.vmap(env.arm_qpos)(states), labels, cfg,
-                                              jax.vmap(env.arm_qpos))
-    return jax.vmap(env.success)(final), obs
-
-  success, qpos = replay(rollout.episode_keys(SEED, np.arange(B)), jnp.asarray(goals), labels)
+  labels = jnp.asarray(ref["actions"][:, stride - 1::stride])       # [B, 20, 7]
+  n = labels.shape[1]
+  label_idm = lambda params, prev, nxt: params                       # pairs in (b, t) order
+  out = jax.jit(lambda p, goal, keys: rollout.idm_oracle_episodes(
+      env, label_idm, p, goal, keys, num_actions=n,
+      execution=policy.ExecutionConfig(frame_stride=stride),
+      oracle_action=lambda st: oracle.oracle_action(env, st)))(
+          labels.reshape(-1, 7), jnp.asarray(goals), rollout.episode_keys(SEED, np.arange(B)))
+  out = jax.device_get(out)
   assert ref["success"].all()
-  np.testing.assert_array_equal(np.asarray(success), ref["success"])
-  np.testing.assert_allclose(np.asarray(qpos), ref["qpos"][:, stride::stride], atol=1e-4)
+  np.testing.assert_array_equal(out.success, ref["success"])
+  assert out.plans.shape == (B, 1, n) + ref["frames"].shape[2:]
+  np.testing.assert_array_equal(out.plans[:, 0], harness.frames[:, 1:])
+  # the executed episode passes through the demo's states at the plan frame times
+  diff = np.abs(out.frames.astype(int) - ref["frames"][:, ::stride]).max(-1)
+  assert (diff > 8).mean() < 0.01, (diff > 8).mean()
+  np.testing.assert_allclose(out.controls[:, stride - 1::stride], labels, atol=1e-6)
 
 
 def test_sample_goals_stratified_and_seeded():

@@ -166,6 +166,33 @@ def oracle_episodes(env, goal: jax.Array, keys: jax.Array, *, num_steps: int, fr
                  plans=jnp.zeros((batch_size, 0, 0, h, w, 3), jnp.uint8), controls=controls)
 
 
+def idm_oracle_episodes(env, idm_apply: Callable, idm_params, goal: jax.Array, keys: jax.Array, *,
+                        num_actions: int, execution: policy_lib.ExecutionConfig,
+                        oracle_action: Callable) -> Rollout:
+  """B episodes of the inverse dynamics reading the scripted oracle's video; pure.
+
+  A perfect planner: the "plan" is the oracle's own rendered video of the
+  scene (frames every `execution.frame_stride` control steps after x0), the
+  IDM infers an action from each pair of consecutive frames, and the actions
+  are executed open-loop from the same reset, exactly as UniPi executes its
+  plans. Its success isolates the IDM (and the execution convention) from the
+  video model. `plans` holds the oracle video, [B, 1, num_actions, H, W, 3].
+  """
+  stride = int(execution.frame_stride)
+  ref = oracle_episodes(env, goal, keys, num_steps=num_actions * stride, frame_stride=stride,
+                        oracle_action=oracle_action)
+  video = planner_lib.to_model_frames(ref.frames)
+  observe = _observe(env)
+  states = jax.vmap(env.reset)(keys, goal)
+  actions = policy_lib.infer_actions(idm_apply, idm_params, video[:, 0], video[:, 1:])
+  final, _, frames, controls = policy_lib.execute_actions(
+      jax.vmap(env.step), states, jax.vmap(env.arm_qpos)(states), actions, execution, observe)
+  frames = jnp.concatenate([observe(states)[:, None], frames], axis=1)
+  return Rollout(success=jax.vmap(env.success)(final), goal=goal,
+                 frames=planner_lib.to_uint8_frames(frames), plans=ref.frames[:, None, 1:],
+                 controls=controls)
+
+
 def episode_keys(seed: int, indices: np.ndarray) -> jax.Array:
   """Key of episode i = fold_in(key(seed), i), the demo generator's convention."""
   base = jax.random.key(seed)

@@ -12,6 +12,7 @@ only array values change), and writes into `out_dir`:
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 from typing import Callable, Optional
@@ -171,9 +172,40 @@ def _unipi(paths, env, *, coarse_sampling, tsr_sampling, execution, num_actions,
   return fn, token_encoder(models["planner"], models["tsr"]), models, agent, n
 
 
+POLICIES = ("unipi", "oracle", "idm_oracle")
+
+
 def _check_policy(policy):
-  if policy not in ("unipi", "oracle"):
-    raise ValueError(f"policy={policy!r}; expected 'unipi' or 'oracle'")
+  if policy not in POLICIES:
+    raise ValueError(f"policy={policy!r}; expected one of {POLICIES}")
+
+
+def idm_oracle_episode_fn(env, idm_apply, idm_params, execution, num_actions: int):
+  """jit((goal, keys) -> Rollout) of the IDM on the oracle's video, `idm_params` bound (a BoundJit)."""
+  from unipi_jax.envs import oracle
+  _build_renderer(env)
+  if num_actions * execution.frame_stride > env.config.episode_length:
+    raise ValueError(f"num_actions={num_actions} x frame_stride={execution.frame_stride} exceeds "
+                     f"episode_length={env.config.episode_length}")
+  fn = jax.jit(lambda p, goal, keys: rollout_lib.idm_oracle_episodes(
+      env, idm_apply, p, goal, keys, num_actions=num_actions, execution=execution,
+      oracle_action=lambda st: oracle.oracle_action(env, st)))
+  return rollout_lib.BoundJit(fn, (idm_params,))
+
+
+def _idm_oracle(paths, env, *, execution, num_actions, abstract=False):
+  """(episode_fn, idm model, execution, num_actions) of the IDM of `paths` on oracle videos."""
+  from unipi_jax.eval import agent as agent_lib
+  from unipi_jax.planning import policy as policy_lib
+  idm = agent_lib.load_model(paths[IDM], (env.config.height, env.config.width, 3),
+                             abstract=abstract)
+  if idm.config.kind != "idm":
+    raise ValueError(f"{paths[IDM]} is a {idm.config.kind!r} run; expected an inverse dynamics run")
+  execution = dataclasses.replace(execution or policy_lib.ExecutionConfig(),
+                                  frame_stride=idm.config.idm.frame_gap).validate()
+  n = num_actions or -(-env.config.episode_length // execution.frame_stride)
+  fn = idm_oracle_episode_fn(env, rollout_lib.idm_pair_apply(idm.module), idm.params, execution, n)
+  return fn, idm, execution, n
 
 
 def evaluate_workdir(workdir: str, *, policy: str = "unipi", episodes: int = 32,
@@ -182,10 +214,13 @@ def evaluate_workdir(workdir: str, *, policy: str = "unipi", episodes: int = 32,
                      num_actions: Optional[int] = None, splits=("seen", "novel"),
                      max_videos: int = 4, dirs: Optional[dict] = None,
                      use_tsr: bool = True) -> dict:
-  """Evaluates `policy` ("unipi" or "oracle") on the environment of `workdir`/data.
+  """Evaluates `policy` on the environment of `workdir`/data.
 
-  The UniPi agent is restored from `workdir`/{planner,tsr,idm} (or `dirs`
-  overriding any of "data", "planner", "tsr", "idm"). Results go to
+  Policies: "unipi" (plan, inverse dynamics, act), "oracle" (the scripted
+  oracle through the same harness) and "idm_oracle" (the inverse dynamics on
+  the oracle's own video: UniPi with a perfect planner). The models are
+  restored from `workdir`/{planner,tsr,idm} (or `dirs` overriding any of
+  "data", "planner", "tsr", "idm"). Results go to
   `out_dir` (default `workdir`/eval_<policy>). Returns the results dict.
   """
   from unipi_jax.eval import agent as agent_lib
@@ -200,6 +235,13 @@ def evaluate_workdir(workdir: str, *, policy: str = "unipi", episodes: int = 32,
     return evaluate(oracle_episode_fn(env), env.split, out_dir, episodes=episodes,
                     batch_size=batch_size, seed=seed, splits=splits, settings=settings,
                     max_videos=max_videos, title="Scripted oracle through the evaluation harness")
+  if policy == "idm_oracle":
+    fn, idm, execution, n = _idm_oracle(paths, env, execution=execution, num_actions=num_actions)
+    settings.update(execution=str(execution), plan_actions=n, train_steps={"idm": idm.step},
+                    params={"idm": agent_lib.count_params(idm.params)})
+    return evaluate(fn, env.split, out_dir, episodes=episodes, batch_size=batch_size, seed=seed,
+                    splits=splits, settings=settings, max_videos=max_videos,
+                    title="Inverse dynamics on the oracle's video (a perfect planner)")
   fn, encode, models, agent, n = _unipi(
       paths, env, coarse_sampling=coarse_sampling, tsr_sampling=tsr_sampling,
       execution=execution, num_actions=num_actions, use_tsr=use_tsr)
@@ -231,6 +273,9 @@ def lower_workdir(workdir: str, *, policy: str = "unipi", episodes: int = 32,
   env = env_from_dataset(paths[DATA])
   if policy == "oracle":
     fn, encode = oracle_episode_fn(env), lambda g: {}
+  elif policy == "idm_oracle":
+    fn, encode = _idm_oracle(paths, env, execution=execution, num_actions=num_actions,
+                             abstract=abstract)[0], lambda g: {}
   else:
     fn, encode, _, _, _ = _unipi(
         paths, env, coarse_sampling=coarse_sampling, tsr_sampling=tsr_sampling,
