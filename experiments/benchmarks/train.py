@@ -1,6 +1,6 @@
 """Planner train-step throughput on 1 and N devices, scaling efficiency, loss parity.
 
-  python -m experiments.benchmark train [--per_device_batch 8] [--steps 20] [--parity_steps 5]
+  python -m experiments.benchmark train [--per_device_batch 8] [--steps 20] [--parity_steps 50]
   python -m experiments.benchmark train --tiny        # CPU smoke (uses XLA_FLAGS fake devices)
 
 Throughput: videos/s of the jitted planner step (planner.py:gpu, or :tiny) on 1
@@ -25,7 +25,8 @@ def add_args(parser):
   parser.add_argument("--per_device_batch", type=int, default=8)
   parser.add_argument("--steps", type=int, default=20, help="timed steps per setting")
   parser.add_argument("--warmup", type=int, default=3, help="untimed steps after compile")
-  parser.add_argument("--parity_steps", type=int, default=5)
+  parser.add_argument("--parity_steps", type=int, default=50,
+                      help="losses compared, 1 device vs all, at the same global batch")
   parser.add_argument("--parity_batch", type=int, default=0,
                       help="global batch of the parity runs (default N * per_device_batch)")
   parser.add_argument("--parity_rtol", type=float, default=1e-2, help="bf16-level tolerance")
