@@ -181,13 +181,13 @@ def idm_oracle_episodes(env, idm_apply: Callable, idm_params, goal: jax.Array, k
   stride = int(execution.frame_stride)
   ref = oracle_episodes(env, goal, keys, num_steps=num_actions * stride, frame_stride=stride,
                         oracle_action=oracle_action)
-  video = planner_lib.to_model_frames(ref.frames)
-  observe = _observe(env)
+  video = planner_lib.to_model_frames(ref.frames)     # x0 = the same reset, rendered
   states = jax.vmap(env.reset)(keys, goal)
   actions = policy_lib.infer_actions(idm_apply, idm_params, video[:, 0], video[:, 1:])
   final, _, frames, controls = policy_lib.execute_actions(
-      jax.vmap(env.step), states, jax.vmap(env.arm_qpos)(states), actions, execution, observe)
-  frames = jnp.concatenate([observe(states)[:, None], frames], axis=1)
+      jax.vmap(env.step), states, jax.vmap(env.arm_qpos)(states), actions, execution,
+      _observe(env))
+  frames = jnp.concatenate([video[:, :1], frames], axis=1)
   return Rollout(success=jax.vmap(env.success)(final), goal=goal,
                  frames=planner_lib.to_uint8_frames(frames), plans=ref.frames[:, None, 1:],
                  controls=controls)

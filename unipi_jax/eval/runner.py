@@ -132,10 +132,9 @@ def unipi_episode_fn(env, agent, params, num_actions: int):
   return rollout_lib.BoundJit(fn, (params,))
 
 
-def default_num_actions(env, agent) -> int:
+def default_num_actions(env, frame_stride: int) -> int:
   """Plan-level actions covering the episode: ceil(episode_length / frame_stride)."""
-  s = agent.execution.frame_stride
-  return -(-env.config.episode_length // s)
+  return -(-env.config.episode_length // int(frame_stride))
 
 
 def token_encoder(coarse, tsr):
@@ -167,7 +166,7 @@ def _unipi(paths, env, *, coarse_sampling, tsr_sampling, execution, num_actions,
       models["planner"], models["tsr"], models["idm"],
       coarse_sampling=coarse_sampling or planner_lib.SampleConfig(), tsr_sampling=tsr_sampling,
       execution=execution or policy_lib.ExecutionConfig())
-  n = num_actions or default_num_actions(env, agent)
+  n = num_actions or default_num_actions(env, agent.execution.frame_stride)
   fn = unipi_episode_fn(env, agent, params, n)
   return fn, token_encoder(models["planner"], models["tsr"]), models, agent, n
 
@@ -203,7 +202,7 @@ def _idm_oracle(paths, env, *, execution, num_actions, abstract=False):
     raise ValueError(f"{paths[IDM]} is a {idm.config.kind!r} run; expected an inverse dynamics run")
   execution = dataclasses.replace(execution or policy_lib.ExecutionConfig(),
                                   frame_stride=idm.config.idm.frame_gap).validate()
-  n = num_actions or -(-env.config.episode_length // execution.frame_stride)
+  n = num_actions or default_num_actions(env, execution.frame_stride)
   fn = idm_oracle_episode_fn(env, rollout_lib.idm_pair_apply(idm.module), idm.params, execution, n)
   return fn, idm, execution, n
 
