@@ -26,10 +26,14 @@ def parse_args(argv):
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--splits", default="seen,novel")
   p.add_argument("--out", default=None, help="output directory (default DIR/eval_<policy>)")
-  p.add_argument("--guidance_weight", type=float, default=1.0)
+  p.add_argument("--guidance_coarse", "--guidance_weight", dest="guidance_weight", type=float,
+                 default=1.0, help="classifier-free guidance weight w of the coarse planner "
+                 "(the null condition drops the text only)")
   p.add_argument("--sampler", default="ddim", choices=("ddim", "ancestral"))
   p.add_argument("--num_steps", type=int, default=32, help="coarse sampling steps")
-  p.add_argument("--tsr_guidance_weight", type=float, default=None)
+  p.add_argument("--guidance_tsr", "--tsr_guidance_weight", dest="tsr_guidance_weight",
+                 type=float, default=None, help="guidance weight of the temporal SR stage "
+                 "(default: the coarse weight)")
   p.add_argument("--tsr_num_steps", type=int, default=None)
   p.add_argument("--no_tsr", action="store_true", help="plan without temporal super-resolution")
   p.add_argument("--replan_every", type=int, default=0,

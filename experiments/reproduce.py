@@ -50,7 +50,10 @@ def _common(c):
   # off, every stage runs one after another in this process
   c.parallel_train = False
   c.eval = ml_collections.ConfigDict(dict(
-      episodes=8, batch=8, seed=100, guidance_weight=1.0, sampler="ddim", num_steps=8,
+      # guidance weight per stage (coarse planner, temporal SR); the null condition
+      # drops the text only
+      episodes=8, batch=8, seed=100, guidance_weight=1.0, tsr_guidance_weight=1.0,
+      sampler="ddim", num_steps=8,
       tsr_num_steps=4, replan_every=0, action_mode="interpolate", videos=3,
       # with parallel_train: compile the evaluation in a fourth process while the models
       # train (from parameter shapes), so that the eval stage loads it from the cache
@@ -271,7 +274,7 @@ def _eval_args(c):
   return dict(
       policy="unipi", episodes=e.episodes, batch_size=e.batch, seed=e.seed,
       coarse_sampling=SampleConfig(e.guidance_weight, e.sampler, e.num_steps),
-      tsr_sampling=SampleConfig(e.guidance_weight, e.sampler, e.tsr_num_steps),
+      tsr_sampling=SampleConfig(e.tsr_guidance_weight, e.sampler, e.tsr_num_steps),
       execution=ExecutionConfig(frame_stride=c.frame_stride, action_mode=e.action_mode,
                                 replan_every=e.replan_every if e.replan_every > 0 else 10**9))
 

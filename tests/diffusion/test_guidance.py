@@ -2,6 +2,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from unipi_jax import diffusion
 
@@ -85,3 +86,62 @@ def test_cfg_on_conditional_gaussians(oracles):
     x = plain[c[:, 0] == sign]
     assert abs(x.mean() - sign) < 0.02 and abs(x.std() / std - 1) < 0.05
     assert abs(w2[c[:, 0] == sign].mean() - 3 * sign) < 0.03
+
+
+def _video_cond():
+  """A hand-made video condition: ids, mask, first frame and low-res clip, batch 2."""
+  return {"text_ids": np.array([[5, 7, 0], [3, 0, 0]], np.int32),
+          "text_mask": np.array([[True, True, False], [True, False, False]]),
+          "first_frame": np.full((2, 2, 2, 3), 0.25, np.float32),
+          "lowres": np.full((2, 2, 2, 2, 3), -0.5, np.float32)}
+
+
+def test_null_text_keeps_frames_and_zeroes_text():
+  cond = _video_cond()
+  null = diffusion.guidance.null_text(cond)
+  assert sorted(null) == sorted(cond)
+  np.testing.assert_array_equal(null["text_ids"], np.zeros((2, 3), np.int32))
+  assert null["text_mask"].dtype == bool and not null["text_mask"].any()
+  np.testing.assert_array_equal(null["first_frame"], cond["first_frame"])
+  np.testing.assert_array_equal(null["lowres"], cond["lowres"])
+  emb = {"text": np.ones((2, 3, 4), np.float32), "text_mask": cond["text_mask"],
+         "first_frame": cond["first_frame"]}
+  null = diffusion.guidance.null_text(emb)
+  assert not null["text"].any() and not null["text_mask"].any()
+  np.testing.assert_array_equal(null["first_frame"], emb["first_frame"])
+  with pytest.raises(ValueError, match="none of the keys"):
+    diffusion.guidance.null_text({"first_frame": cond["first_frame"]})
+
+
+def test_text_dropout_at_p1_keeps_frames_and_at_p0_keeps_all():
+  cond = _video_cond()
+  keys = diffusion.guidance.TEXT_KEYS
+  drop = jax.jit(lambda c, r, p: diffusion.drop_condition(c, r, p, keys=keys))
+  out = drop(cond, jax.random.key(0), 1.0)
+  assert not np.asarray(out["text_ids"]).any() and not np.asarray(out["text_mask"]).any()
+  np.testing.assert_array_equal(out["first_frame"], cond["first_frame"])
+  np.testing.assert_array_equal(out["lowres"], cond["lowres"])
+  out = drop(cond, jax.random.key(0), 0.0)
+  for k in cond:
+    np.testing.assert_array_equal(out[k], cond[k])
+  # p = 0.5 on many examples: the same examples lose ids and mask, frames never change
+  big = jax.tree.map(lambda x: np.repeat(x, 200, axis=0), cond)
+  out = drop(big, jax.random.key(1), 0.5)
+  dropped = ~np.asarray(out["text_mask"]).any(1)
+  assert 0.35 < dropped.mean() < 0.65
+  np.testing.assert_array_equal(np.asarray(out["text_ids"]).any(1), ~dropped)
+  np.testing.assert_array_equal(out["first_frame"], big["first_frame"])
+
+
+def test_guided_denoise_with_text_null_keeps_the_frame_term():
+  """s = first frame + text term: guidance with the text-only null amplifies the text
+  term only; the all-zero default null would amplify the frame too."""
+  cond = _video_cond()
+  fn = lambda z, l, c: (z + c["first_frame"][:, 0, 0, :1]
+                        + jnp.sum(c["text_mask"], axis=1, keepdims=True))
+  z, logsnr = np.zeros((2, 1), np.float32), np.zeros((2,), np.float32)
+  got = diffusion.guided_denoise(fn, z, logsnr, cond, 2.0,
+                                 uncond=diffusion.guidance.null_text(cond))
+  np.testing.assert_allclose(got, [[0.25 + 3 * 2.0], [0.25 + 3 * 1.0]], rtol=1e-6)
+  got = diffusion.guided_denoise(fn, z, logsnr, cond, 2.0)
+  np.testing.assert_allclose(got, [[3 * 0.25 + 3 * 2.0], [3 * 0.25 + 3 * 1.0]], rtol=1e-6)

@@ -2,11 +2,13 @@
 
 The stand-ins predict x0 (prediction="x0") directly from the condition, so a
 deterministic DDIM run ends exactly at the (guided) prediction:
-  coarse: x0_hat = first_frame tiled over time + 0.1 * (frame index + 1)
-  tsr:    x0_hat = lowres with every frame repeated twice
-and with classifier-free guidance the coarse result is
-  (1 + w) * x0_hat(cond) - w * x0_hat(null) = (1 + w) * ff + 0.1 * (k + 1),
-because the null condition zeroes the first frame.
+  coarse: x0_hat = first_frame tiled over time + 0.1 * (frame index + 1) * text on
+  tsr:    x0_hat = lowres with every frame repeated twice + 0.05 * text on
+where "text on" is 1 when the text mask has a token and 0 for the null text.
+With classifier-free guidance the coarse result is
+  (1 + w) * x0_hat(cond) - w * x0_hat(null) = ff + (1 + w) * 0.1 * (k + 1),
+because the null condition drops the text only and keeps the first frame (and
+the TSR's low-res video: its result is lowres repeated + (1 + w_tsr) * 0.05).
 """
 import jax
 import jax.numpy as jnp
@@ -19,14 +21,22 @@ from unipi_jax.planning import planner as P
 B, TC, TF, H, W, C, L = 2, 5, 10, 4, 6, 3, 3
 
 
+def _text_on(cond):
+  return jnp.any(cond["text_mask"], axis=1).astype(jnp.float32)[:, None, None, None, None]
+
+
 def coarse_apply(params, z, logsnr, cond):
   ramp = params["step"] * jnp.arange(1, z.shape[1] + 1, dtype=z.dtype)[None, :, None, None, None]
   assert cond["text_ids"].shape[0] == z.shape[0]
-  return jnp.broadcast_to(cond["first_frame"][:, None], z.shape) + ramp
+  return jnp.broadcast_to(cond["first_frame"][:, None], z.shape) + ramp * _text_on(cond)
+
+
+TSR_TEXT = 0.05
 
 
 def tsr_apply(params, z, logsnr, cond):
-  return jnp.repeat(cond["lowres"], z.shape[1] // cond["lowres"].shape[1], axis=1)
+  return (jnp.repeat(cond["lowres"], z.shape[1] // cond["lowres"].shape[1], axis=1)
+          + TSR_TEXT * _text_on(cond))
 
 
 def _models(tsr=True):
@@ -42,20 +52,23 @@ def inputs():
   return ff, text
 
 
-@pytest.mark.parametrize("w,sampler", [(0.0, "ddim"), (1.5, "ddim"), (0.5, "ancestral")])
-def test_coarse_then_tsr_closed_form(inputs, w, sampler):
+@pytest.mark.parametrize("w,w_tsr,sampler", [(0.0, 0.0, "ddim"), (1.5, 2.0, "ddim"),
+                                             (0.5, 0.0, "ancestral")])
+def test_coarse_then_tsr_closed_form(inputs, w, w_tsr, sampler):
+  """Guidance per stage; the null keeps the first frame and the low-res video."""
   ff, text = inputs
   models = _models()
   fn = jax.jit(lambda ff, text, rng: P.sample_plan(
       {"step": 0.1}, {}, ff, text, rng, models=models,
-      coarse=P.SampleConfig(w, sampler, 4), tsr=P.SampleConfig(0.0, "ddim", 3),
+      coarse=P.SampleConfig(w, sampler, 4), tsr=P.SampleConfig(w_tsr, "ddim", 3),
       return_coarse=True))
   video, coarse = fn(ff, text, jax.random.PRNGKey(1))
   assert video.shape == (B, TF, H, W, C) and coarse.shape == (B, TC, H, W, C)
   k = 0.1 * np.arange(1, TC + 1)[None, :, None, None, None]
-  want = np.clip((1 + w) * np.asarray(ff)[:, None] + k, -1, 1)
+  want = np.clip(np.asarray(ff)[:, None] + (1 + w) * k, -1, 1)
   np.testing.assert_allclose(coarse, want, atol=2e-5)
-  np.testing.assert_allclose(video, np.repeat(want, 2, axis=1), atol=2e-5)
+  np.testing.assert_allclose(video, np.clip(np.repeat(want, 2, axis=1) + (1 + w_tsr) * TSR_TEXT,
+                                            -1, 1), atol=2e-5)
   assert models.horizon == TF and models.coarse_stride == 4
 
 
@@ -75,8 +88,9 @@ def test_dirac_prior_reaches_the_coarse_stage(inputs):
                                 coarse=P.SampleConfig(1.0, "ddim", 4), tsr=P.SampleConfig(0.0, "ddim", 2),
                                 prior=prior, return_coarse=True)
   np.testing.assert_allclose(coarse[:, 2], goal, atol=1e-6)
-  np.testing.assert_allclose(video[:, 4], goal, atol=1e-6)  # the TSR stand-in carries it to frames 4, 5
-  np.testing.assert_allclose(coarse[:, 1], np.clip(2 * np.asarray(ff) + 0.2, -1, 1), atol=2e-5)
+  # the TSR stand-in carries it to frames 4, 5 (plus its text term, unguided)
+  np.testing.assert_allclose(video[:, 4], goal + TSR_TEXT, atol=1e-6)
+  np.testing.assert_allclose(coarse[:, 1], np.clip(np.asarray(ff) + 2 * 0.2, -1, 1), atol=2e-5)
 
 
 def test_bad_arguments_fail_before_sampling(inputs):
@@ -104,6 +118,7 @@ def test_host_planner_numpy_in_out():
   frame = np.full((H, W, C), 200, np.uint8)
   video = host(frame, "put a red block in the box", seed=3)
   assert video.dtype == np.uint8 and video.shape == (TF, H, W, C)
-  assert np.abs(video.astype(int) - 200).max() <= 1
+  # 200 -> 200/127.5 - 1, + TSR_TEXT (unguided) -> round(200 + 0.05 * 127.5) = 206
+  assert np.abs(video.astype(int) - 206).max() <= 1
   with pytest.raises(ValueError, match="instructions"):
     host(np.stack([frame, frame]), ["one"])

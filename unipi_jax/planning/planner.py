@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from unipi_jax import diffusion
+from unipi_jax.diffusion.guidance import null_text
 
 ApplyFn = Callable[[Any, jax.Array, jax.Array, dict], jax.Array]
 SAMPLERS = ("ddim", "ancestral")
@@ -66,7 +67,9 @@ class SampleConfig:
   """How to sample one stage.
 
   Attributes:
-    guidance_weight: classifier-free guidance weight w in (1 + w) s(c) - w s().
+    guidance_weight: classifier-free guidance weight w in (1 + w) s(c, x0) - w s(x0):
+      the unconditional branch keeps the first frame (and the TSR's low-res video)
+      and drops the text.
     sampler: "ddim" or "ancestral".
     num_steps: number of reverse-process steps.
     clip_x0: clip the x0 estimate to [-clip_x0, clip_x0] at every step (frames
@@ -101,11 +104,14 @@ def _check_inputs(models: PlannerModels, first_frame, text) -> None:
 
 
 def _sample_stage(apply_fn, params, rng, shape, cond, models, cfg: SampleConfig, prior):
+  """One stage; guidance's unconditional branch drops the text only (`null_text`):
+  the first frame and the low-res video condition both branches."""
   denoise_fn = lambda z, logsnr, c: apply_fn(params, z, logsnr, c)
+  w = float(cfg.guidance_weight)
   return diffusion.sample(
       denoise_fn, rng, shape, cond=cond, schedule=models.schedule,
       num_steps=int(cfg.num_steps), sampler=cfg.sampler,
-      guidance_weight=float(cfg.guidance_weight), prior=prior,
+      guidance_weight=w, prior=prior, uncond=null_text(cond) if w else None,
       prediction=models.prediction, clip_x0=cfg.clip_x0)
 
 

@@ -6,9 +6,10 @@ and mask, or cached embeddings from a frozen encoder), encodes it with the
 jointly trained text encoder (whose parameters live under `text_encoder` in the
 same parameter tree) and calls the U-Net.
 
-Null condition: with classifier-free guidance the whole condition is zeroed;
-the text mask is then all False, so the encoded text is multiplied by zero and
-the U-Net sees exactly the all-zero condition it treats as unconditional.
+Null condition: classifier-free guidance drops the text only (ids zero, mask
+all False; the first frame and low-res clip are kept, see
+diffusion.guidance.null_text); the encoded text is then multiplied by zero and
+the U-Net's cross-attention sees only its learned null token.
 """
 from typing import Any, Optional
 

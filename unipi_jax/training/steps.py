@@ -12,13 +12,12 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from unipi_jax.diffusion.guidance import TEXT_KEYS, drop_condition
 from unipi_jax.diffusion.objectives import diffusion_loss
 from unipi_jax.diffusion.schedules import cosine_schedule
 from unipi_jax.training import batches
 from unipi_jax.training.modules import to_float
 from unipi_jax.training.state import ema_decay_at, step_rng
-
-TEXT_KEYS = ("text_ids", "text", "text_mask")
 
 
 def video_cond(batch):
@@ -43,10 +42,16 @@ def video_loss(params, batch, rng, *, model, config):
     return model.apply({"params": params}, z_t, logsnr, c, train=True,
                        rngs={"dropout": r_dropout})
 
+  # classifier-free guidance drops the text only (first frame and low-res clip kept),
+  # with the key diffusion_loss would draw its dropout from
+  p = config.diffusion.cond_drop
+  cond = video_cond(batch)
+  if not (isinstance(p, (int, float)) and p == 0):
+    cond = drop_condition(cond, jax.random.split(r_loss, 3)[2], p, keys=TEXT_KEYS)
   loss = diffusion_loss(
-      denoise_fn, to_float(batch["video"]), r_loss, cond=video_cond(batch),
+      denoise_fn, to_float(batch["video"]), r_loss, cond=cond,
       schedule=make_schedule(config), prediction=config.diffusion.prediction,
-      weighting=config.diffusion.weighting, cond_drop_prob=config.diffusion.cond_drop)
+      weighting=config.diffusion.weighting, cond_drop_prob=0.0)
   return loss, {}
 
 
