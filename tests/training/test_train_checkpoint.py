@@ -44,20 +44,22 @@ def test_fresh_resume_and_refusal(tmp_path, helpers):
   assert checkpoint.prepare_workdir(work, c) == "fresh"
   with open(os.path.join(work, checkpoint.CONFIG_FILE)) as f:
     assert json.load(f)["optim"]["lr"] == c.optim.lr
+  # no checkpoint yet: a restart replaces it (a failed start must not block a retry)
+  assert checkpoint.check_workdir(work, c) == "replace"
+  os.makedirs(os.path.join(work, "checkpoints", "3"))      # a checkpointed run
   assert checkpoint.prepare_workdir(work, c) == "resume"
   c.train.num_steps += 10                              # a longer budget still resumes
   assert checkpoint.prepare_workdir(work, c) == "resume"
   c.optim.lr = 0.5
   with pytest.raises(ValueError, match=r"optim.lr: 0.001 \(workdir\) != 0.5 \(now\)"):
     checkpoint.prepare_workdir(work, c)
-  open(os.path.join(work, "marker"), "w").close()
   assert checkpoint.prepare_workdir(work, c, overwrite=True) == "fresh"
-  assert not os.path.exists(os.path.join(work, "marker"))
+  assert not os.path.exists(os.path.join(work, "checkpoints"))
   assert checkpoint.read_config(work).optim.lr == 0.5
 
 
 def test_foreign_nonempty_dir_is_refused(tmp_path, helpers):
   (tmp_path / "notes.txt").write_text("mine")
-  with pytest.raises(ValueError, match="holds no config.json"):
+  with pytest.raises(ValueError, match=r"not a training run: it holds \['notes.txt'\]"):
     checkpoint.prepare_workdir(str(tmp_path), helpers.idm_cfg())
   assert (tmp_path / "notes.txt").exists()

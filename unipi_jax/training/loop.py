@@ -1,21 +1,28 @@
 """`train_and_evaluate(config, workdir)`: the whole training run of one model.
 
-Set-up: workdir check (resume / --overwrite), inputs, mesh, model; the state is
-created directly in its shardings (`eval_shape` -> shardings ->
-`jit(init, out_shardings=...)`) or restored from the latest checkpoint. Each
+Set-up: the workdir's lock, size checks, workdir check (resume / --overwrite),
+inputs, mesh, model (into a staging directory unless resuming; the old run is
+replaced only once these succeeded); the state is created directly in its
+shardings (`eval_shape` -> shardings -> `jit(init, out_shardings=...)`) or
+restored from the newest checkpoint that restores. Each
 step is one jitted call with the state donated. Metrics stay on device and are
 fetched every `train.log_every` steps, which is also when the NaN/Inf guard
 looks at them; a checkpoint is written only after its window passed the guard,
 so the last checkpoint on disk is always a good one.
 """
 import dataclasses
+import hashlib
+import json
 import os
+import shutil
+import sys
 import time
 
 import jax
 import numpy as np
 from tqdm.auto import tqdm
 
+from unipi_jax import locks
 from unipi_jax.training import batches, checkpoint, inputs as inputs_lib, networks, sharding
 from unipi_jax.training import steps as steps_lib, videos
 from unipi_jax.training.metrics import MetricBuffer, MetricWriter, NonFiniteError
@@ -63,22 +70,72 @@ def setup(config, workdir, *, model=None, episodes=None):
   return Run(config, workdir, inputs, mesh, model, abstract, shardings, init_fn, train_step)
 
 
-def initial_state(run, manager):
-  """(state, data position): the latest checkpoint's, or a fresh state in its shardings."""
+def initial_state(run, manager, dataset_sha256=None):
+  """(state, data position, manager): the newest checkpoint that restores, or a fresh state.
+
+  A newer checkpoint that does not restore is named on stderr and moved to
+  `damaged_checkpoints/` (kept); the manager is then rebuilt without it. A
+  checkpoint of another dataset (its `dataset_sha256` differs) is refused.
+  """
   if manager.latest_step() is not None:
-    state, position, _ = checkpoint.restore(manager, run.abstract_state, run.state_shardings)
+    state, position, _, step, skipped = checkpoint.restore_newest_good(
+        manager, run.abstract_state, run.state_shardings)
+    if skipped:
+      manager.close()
+      for bad, _ in skipped:
+        print(f"[checkpoint] step {bad} moved to {checkpoint.set_aside(run.workdir, bad)}",
+              file=sys.stderr, flush=True)
+      manager = checkpoint.make_manager(run.workdir, run.config)
     if position.get("seed") != run.config.seed:
       raise ValueError(f"checkpoint data position {position} does not match seed {run.config.seed}")
-    return state, position
+    old = position.get("dataset_sha256")
+    if old and dataset_sha256 and old != dataset_sha256:
+      raise ValueError(
+          f"data.dir={run.config.data.dir!r} holds a different dataset (manifest fingerprint "
+          f"{dataset_sha256[:12]}) than the one checkpoint step {step} of {run.workdir} was "
+          f"trained on ({old[:12]}); point data.dir at that dataset, or use another workdir")
+    return state, position, manager
   init = jax.jit(run.init_fn, out_shardings=run.state_shardings)
-  return init(jax.random.PRNGKey(run.config.seed)), data_position(run.config, 0, run.inputs)
+  return init(jax.random.PRNGKey(run.config.seed)), data_position(run.config, 0, run.inputs), manager
 
 
-def data_position(config, step, inputs):
+POSITIVE_KEYS = ("train.batch_size", "train.max_to_keep", "video.num_frames", "video.stride",
+                 "video.lowres_stride", "text.max_len", "text.vocab_size", "sample.num_videos")
+NON_NEGATIVE_KEYS = ("train.num_steps", "train.log_every", "train.checkpoint_every",
+                     "train.sample_every", "sample.num_steps", "data.holdout",
+                     "optim.warmup_steps")
+
+
+def check_sizes(config):
+  """ValueError naming the first size key that is not a positive (or non-negative) int."""
+  for keys, low in ((POSITIVE_KEYS, 1), (NON_NEGATIVE_KEYS, 0)):
+    for key in keys:
+      node = config
+      for part in key.split("."):
+        node = node.get(part) if hasattr(node, "get") else None
+      if node is None:
+        continue
+      if isinstance(node, bool) or not isinstance(node, (int, np.integer)) or node < low:
+        raise ValueError(f"{key}={node!r}; expected an int >= {low}")
+
+
+def dataset_fingerprint(data_dir):
+  """sha256 of a dataset's identity: its shards' checksums, array specs and generation config."""
+  from unipi_jax.data import store
+  m = store.load_manifest(data_dir)
+  ident = {"shards": [e and e["sha256"] for e in m["shards"]], "arrays": m["arrays"],
+           "config": m.get("config"), "episodes": m["episodes"]}
+  return hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()
+
+
+def data_position(config, step, inputs, dataset_sha256=None):
   """Where the data order stands after `step` updates (order is a function of seed, step)."""
   seen = step * config.train.batch_size
-  return {"seed": config.seed, "step": step, "examples_seen": seen,
-          "epoch": seen // inputs.num_episodes, "num_episodes": inputs.num_episodes}
+  out = {"seed": config.seed, "step": step, "examples_seen": seen,
+         "epoch": seen // inputs.num_episodes, "num_episodes": inputs.num_episodes}
+  if dataset_sha256:
+    out["dataset_sha256"] = dataset_sha256
+  return out
 
 
 def compiled_step(run):
@@ -133,22 +190,62 @@ def _every(n, done, last):
   return (n > 0 and done % n == 0) or done == last
 
 
+def _start(config, workdir, overwrite, model, episodes):
+  """Checks everything, then (unless resuming) replaces the old run; returns (Run, dataset id).
+
+  The inputs are loaded and the model built into `workdir`/.staging-<pid>
+  first; only when that succeeded is the old run deleted and the new run's
+  config.json, meta.json and tokenizer moved in. A failure before leaves the
+  workdir as it was.
+  """
+  check_sizes(config)
+  mode = checkpoint.check_workdir(workdir, config, overwrite)
+  data_id = None if episodes is not None or not config.data.dir else \
+      dataset_fingerprint(config.data.dir)
+  if mode == "resume":
+    run = setup(config, workdir, model=model, episodes=episodes)
+    write_meta(workdir, run.inputs)
+    return run, data_id
+  staging = os.path.join(workdir, f".staging-{os.getpid()}")
+  if os.path.exists(staging):
+    shutil.rmtree(staging)
+  os.makedirs(staging)
+  try:
+    run = setup(config, staging, model=model, episodes=episodes)
+    write_meta(staging, run.inputs)
+    checkpoint.write_config(staging, config)
+  except BaseException:
+    shutil.rmtree(staging, ignore_errors=True)
+    raise
+  if mode == "replace":
+    print(f"[train] replacing the run in {workdir}", file=sys.stderr, flush=True)
+  checkpoint.replace_workdir(workdir, staging)
+  run.workdir = workdir
+  return run, data_id
+
+
 def train_and_evaluate(config, workdir, *, overwrite=False, model=None, episodes=None):
   """Trains `config.kind` in `workdir` up to `config.train.num_steps`; returns the final state.
 
-  Resumes from the latest checkpoint when the workdir holds the same run;
-  raises ValueError for a different run unless `overwrite`. Raises
-  NonFiniteError (naming the step) if the loss or gradient norm becomes NaN/Inf.
+  Resumes from the newest checkpoint that restores when the workdir holds the
+  same run (and its dataset); raises ValueError for a different run unless
+  `overwrite` (the old run is deleted only after the new one's inputs
+  loaded). Holds `workdir`/.lock while it runs (locks.LockHeldError for a
+  second writer). Raises NonFiniteError (naming the step) if the loss or
+  gradient norm becomes NaN/Inf.
   """
-  checkpoint.prepare_workdir(workdir, config, overwrite)
-  run = setup(config, workdir, model=model, episodes=episodes)
-  write_meta(workdir, run.inputs)
+  with locks.DirLock(workdir, "training workdir"):
+    return _train(config, workdir, overwrite, model, episodes)
+
+
+def _train(config, workdir, overwrite, model, episodes):
+  run, data_id = _start(config, workdir, overwrite, model, episodes)
   manager = checkpoint.make_manager(workdir, config)
-  state, _ = initial_state(run, manager)
+  state, _, manager = initial_state(run, manager, data_id)
   step_fn, args_fn = compiled_step(run)
   tc, start = config.train, int(jax.device_get(state.step))
   evaluator, buffer = Evaluator(run), MetricBuffer()
-  writer = MetricWriter(workdir, tensorboard=tc.tensorboard)
+  writer = MetricWriter(workdir, tensorboard=tc.tensorboard, resume_step=start)
   bar = tqdm(total=tc.num_steps, initial=start, disable=not tc.progress_bar, desc=config.kind)
   t0, n0 = time.perf_counter(), start
   try:
@@ -168,7 +265,7 @@ def train_and_evaluate(config, workdir, *, overwrite=False, model=None, episodes
         writer.write(done, means)
         bar.set_postfix(loss=f"{means['loss']:.4g}")
       if save:
-        checkpoint.save(manager, state, config, data_position(config, done, run.inputs))
+        checkpoint.save(manager, state, config, data_position(config, done, run.inputs, data_id))
       if tc.sample_every > 0 and done % tc.sample_every == 0:
         t_eval = time.perf_counter()
         evaluator(state, done, writer)

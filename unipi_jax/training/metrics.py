@@ -10,6 +10,8 @@ import os
 import jax
 import numpy as np
 
+from unipi_jax import atomic
+
 
 class NonFiniteError(FloatingPointError):
   """The loss or gradient norm became NaN/Inf; `.step` is the update that produced it."""
@@ -51,18 +53,43 @@ class MetricBuffer:
     return None, means
 
 
+def drop_rows_after(path, step):
+  """Rewrites the JSON-lines file `path` (atomically) without rows whose "step" > `step`.
+
+  A last line cut short by a kill is dropped too. Returns the number of rows dropped.
+  """
+  with open(path) as f:
+    lines = f.read().splitlines()
+  keep = []
+  for line in lines:
+    try:
+      row = json.loads(line)
+    except json.JSONDecodeError:
+      continue
+    if int(row.get("step", 0)) <= step:
+      keep.append(line)
+  if len(keep) != len(lines):
+    atomic.write_bytes(path, "".join(k + "\n" for k in keep).encode())
+  return len(lines) - len(keep)
+
+
 class MetricWriter:
   """Writes scalars to `workdir`/metrics.jsonl and (optionally) TensorBoard (`workdir`/tb).
 
-  Only process 0 writes.
+  Only process 0 writes. With `resume_step`, the rows of steps after it (logged
+  by a run that stopped before checkpointing them) are dropped first, so a
+  resumed run does not log those steps twice.
   """
 
-  def __init__(self, workdir, enabled=True, tensorboard=True):
+  def __init__(self, workdir, enabled=True, tensorboard=True, resume_step=None):
     self.enabled = enabled and jax.process_index() == 0
     self._file = self._tb = None
     if self.enabled:
       os.makedirs(workdir, exist_ok=True)
-      self._file = open(os.path.join(workdir, "metrics.jsonl"), "a")
+      path = os.path.join(workdir, "metrics.jsonl")
+      if resume_step is not None and os.path.exists(path):
+        drop_rows_after(path, resume_step)
+      self._file = open(path, "a")
     if self.enabled and tensorboard:
       from tensorboardX import SummaryWriter
       self._tb = SummaryWriter(os.path.join(workdir, "tb"))
