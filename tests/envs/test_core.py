@@ -175,3 +175,25 @@ def test_matmul_precision_is_configurable_and_validated():
   assert set(_dot_precisions(jax.make_jaxpr(fast.step)(s, jnp.zeros(7)).jaxpr, [])) == {None}
   with pytest.raises(ValueError, match="matmul_precision='fp64'"):
     envs.make("blocks", matmul_precision="fp64")
+
+
+def test_contact_attaches_the_nearest_block_despite_tip_error(env, fns, start):
+  """Paper A.4's contact rule: the nearest block attaches, centred under the tip, even when the
+  tool is 1.5 cm off sideways and 1 cm high; a tip 4 cm above the block grasps nothing."""
+  step = fns[1]
+  h = env.config.block_half
+  c = np.asarray(env.block_pos(start))[:, 0]
+  rot = jax.vmap(robot.top_down_rot)(jnp.zeros(B))
+  ik = jax.jit(jax.vmap(robot.ik))
+  home = jnp.tile(jnp.asarray(robot.HOME_Q), (B, 1))
+  q_above = ik(c + jnp.asarray([0.015, 0.0, h + 0.10]), rot, home)
+  q_high = ik(c + jnp.asarray([0.015, 0.0, h + 0.04]), rot, q_above)
+  q_off = ik(c + jnp.asarray([0.015, 0.0, h + 0.01]), rot, q_above)
+  s = _drive(step, start, q_above, 0, 14)
+  s = _drive(step, s, q_high, 1, 3)
+  assert np.all(s.attached == -1)  # 4 cm above the top face: out of reach
+  s = _drive(step, s, q_off, 1, 3)
+  np.testing.assert_array_equal(s.attached, 0)
+  tip, _ = jax.vmap(robot.fk)(env.arm_qpos(s))
+  held = np.asarray(env.block_pos(s))[:, 0]
+  np.testing.assert_allclose(held, np.asarray(tip) - np.asarray([0.0, 0.0, h]), atol=2e-3)

@@ -18,15 +18,18 @@ def test_schedule_fits_the_video_hierarchy():
   # the block is released in the box (end of "release") before frame 72
   release_end = int(oracle._END[[p[0] for p in oracle.PHASES].index("release")])
   assert release_end <= 9 * 8
-  phase, frac = oracle.phase_at(jnp.array([0, 10, 11, oracle.SCHEDULE_LENGTH - 1, 200]))
+  phase, frac = oracle.phase_at(jnp.array([0, 6, 7, oracle.SCHEDULE_LENGTH - 1, 200]))
   np.testing.assert_array_equal(phase, [0, 0, 1, len(oracle.PHASES) - 1, len(oracle.PHASES) - 1])
-  np.testing.assert_allclose(frac, [1 / 11, 1.0, 0.2, 1.0, 1.0], rtol=1e-6)
-  # suction switches only on plan frames (stride 4) and each release lasts >= 4 steps, so
-  # the IDM's per-frame-pair labels carry every grasp and release (tests/eval: label replay)
+  np.testing.assert_allclose(frac, [1 / 7, 1.0, 0.2, 1.0, 1.0], rtol=1e-6)
+  # suction switches only on plan frames (stride 4) and every grasp, regrasp and release dwell
+  # lasts one plan stride, so the IDM's per-frame-pair labels carry every one of them
   suction = np.repeat(oracle._SUCTION, oracle._DUR)
   switches = np.flatnonzero(np.diff(suction)) + 1
-  np.testing.assert_array_equal(switches, [16, 36, 40, 60])
-  assert (suction[36:40] == 0).all() and (suction[60:64] == 0).all()
+  np.testing.assert_array_equal(switches, [12, 36, 40, 64])
+  names = [p[0] for p in oracle.PHASES]
+  for dwell in ("grasp", "release_paint", "regrasp", "release"):
+    assert oracle._DUR[names.index(dwell)] >= 4, dwell
+  assert (suction[36:40] == 0).all() and (suction[64:68] == 0).all()
   with pytest.raises(ValueError, match="episode_length=60 is shorter"):
     oracle.check_episode_length(60)
 

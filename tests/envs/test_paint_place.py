@@ -95,7 +95,8 @@ def _state(env, block_pos, bowl_pos, bowl_colour, attached=-1, goal=(0, 0, -1, -
   colour = jnp.full(n, -1, jnp.int32) if block_colour is None else jnp.asarray(block_colour, jnp.int32)
   task = pp.PaintPlaceTask(goal=jnp.asarray(goal, jnp.int32), block_colour=colour,
                            bowl_colour=jnp.asarray(bowl_colour, jnp.int32), goal_bowl=jnp.int32(0),
-                           pick_pos=jnp.zeros(3), place_pos=jnp.zeros(3))
+                           pick_block=jnp.int32(1), pick_pos=jnp.zeros(3), place_pos=jnp.zeros(3),
+                           progress=jnp.zeros(len(pp.PROGRESS_STAGES), bool))
   return core.EnvState(data=d.replace(qpos=qpos, mocap_pos=mpos, mocap_quat=mquat),
                        rng=jax.random.key(0), step=jnp.int32(0), attached=jnp.int32(attached),
                        attach_pos=jnp.zeros(3), attach_quat=jnp.array([1.0, 0, 0, 0]),
@@ -161,7 +162,14 @@ def test_setup_places_reference_and_a_satisfying_target(setup_fn, env, text):
   np.testing.assert_array_equal(s.task.block_colour[:, 1:], -1)
   alpha = np.asarray(s.geom_rgba[:, env.scene.block_geom[0], 3])
   np.testing.assert_array_equal(alpha, 1.0 if relation else 0.0)  # parked block is invisible
-  np.testing.assert_allclose(s.task.pick_pos, np.broadcast_to(blocks[1], (32, 3)), atol=1e-6)
+  # the oracle's block is the white block nearest to the goal bowl (bowls on a line at x = 0.35)
+  bowl_y = np.asarray([-0.2, 0.0, 0.2])[np.asarray(s.task.goal_bowl)]
+  cand = np.asarray(blocks[1:])
+  expect = 1 + np.argmin(np.hypot(cand[None, :, 0] - 0.35, cand[None, :, 1] - bowl_y[:, None]), axis=1)
+  np.testing.assert_array_equal(s.task.pick_block, expect)
+  np.testing.assert_allclose(s.task.pick_pos, np.asarray(blocks)[expect], atol=1e-6)
+  if not relation:  # Place: the box centre, inferable from the first frame
+    np.testing.assert_allclose(s.task.place_pos[:, :2], np.broadcast_to([0.5, 0.05], (32, 2)), atol=1e-6)
 
 
 def test_config_errors():

@@ -5,8 +5,11 @@ One control step (`Env.step`) = `substeps` MJX physics steps in `lax.scan`
   1. the arm joints are set kinematically along a straight joint-space path to
      the commanded target (`robot.joint_path`, at most `max_joint_speed` rad/s per
      joint; the rest of an infeasible move is dropped at the end of the step);
-  2. while suction is on and nothing is held, the nearest block whose surface is
-     within `suction_reach` of the tool tip is attached;
+  2. while suction is on and nothing is held, the nearest active block (paper
+     A.4: contact attaches the nearest block) is attached if its surface is
+     within `suction_reach` of the tool tip; it snaps centred under the tip
+     (top face at the tip, yaw relative to the tool kept), so a plan-level tip
+     error of a centimetre or two still grasps and the block is carried centred;
   3. a held block's qpos is overwritten from the tool pose (zero qvel), so it
      follows the tool exactly (its centre is kept >= block_half above the
      table, so a tool pushing down does not bury it);
@@ -40,7 +43,8 @@ class EnvConfig(scene_lib.SceneConfig):
   Attributes:
     substeps: physics steps per control step.
     max_joint_speed: joint speed limit of the controller (rad/s).
-    suction_reach: max distance from the tool tip to a block's surface for attaching (m).
+    suction_reach: max distance from the tool tip to the nearest block's surface for
+      attaching it (m); 2.5 cm tolerates a plan-level tip error of 1-2 cm in any direction.
     placement_margin: minimum free gap between sampled object footprints (m).
     placement_attempts: candidate positions tried per object when sampling a layout.
     height: rendered image height (pixels).
@@ -51,7 +55,7 @@ class EnvConfig(scene_lib.SceneConfig):
   """
   substeps: int = 4
   max_joint_speed: float = 3.0
-  suction_reach: float = 0.01
+  suction_reach: float = 0.025
   placement_margin: float = 0.01
   placement_attempts: int = 32
   height: int = 48
@@ -213,25 +217,27 @@ class Env:
     def substep(carry, q):
       data, att, apos, aquat = carry
       data = data.replace(qvel=data.qvel.at[self._arm_v].set(vel))
-      data, att, apos, aquat = self._hold(data, q, suction, att, apos, aquat)
+      data, att, apos, aquat = self._hold(data, q, suction, att, apos, aquat, state.block_active)
       return (mjx.step(self.mjx_model, data), att, apos, aquat), None
 
     carry = (state.data, attached, state.attach_pos, state.attach_quat)
     (data, attached, apos, aquat), _ = jax.lax.scan(substep, carry, path)
-    data, attached, apos, aquat = self._hold(data, path[-1], suction, attached, apos, aquat)
+    data, attached, apos, aquat = self._hold(data, path[-1], suction, attached, apos, aquat,
+                                             state.block_active)
     data = mjx.kinematics(self.mjx_model, data)
     new = state.replace(data=data, step=state.step + 1, attached=attached, attach_pos=apos,
                         attach_quat=aquat, suction=suction)
     return self.task_step(state, new, action)
 
-  def _hold(self, data, q, suction, att, apos, aquat):
-    """Sets the arm to q, attaches a reachable block if needed, moves the held block."""
+  def _hold(self, data, q, suction, att, apos, aquat, active):
+    """Sets the arm to q, attaches the nearest reachable block if needed, moves the held block."""
     tip, rot = robot.fk(q)
     qpos = data.qpos.at[self._arm].set(q)
     blocks = qpos[self._bq]
-    cand, dist = self._nearest_block(blocks, tip)
+    cand, dist = self._nearest_block(blocks, tip, active)
     grab = suction & (att < 0) & (dist <= self.config.suction_reach)
-    rel_pos = rot.T @ (blocks[cand, :3] - tip)
+    # snap: the block's centre one half edge below the tip (world -z), its yaw kept
+    rel_pos = rot.T @ jnp.asarray([0.0, 0.0, -self.config.block_half], jnp.float32)
     rel_quat = quat_mul(mat_to_quat(rot.T), blocks[cand, 3:])
     att = jnp.where(grab, cand, att)
     apos = jnp.where(grab, rel_pos, apos)
@@ -246,12 +252,12 @@ class Env:
     qvel = data.qvel.at[bv].set(jnp.where(on, 0.0, data.qvel[bv]))
     return data.replace(qpos=qpos, qvel=qvel), att, apos, aquat
 
-  def _nearest_block(self, blocks, tip):
-    """(index, distance from tip to the block's surface) of the closest block."""
+  def _nearest_block(self, blocks, tip, active):
+    """(index, distance from tip to the block's surface) of the closest active block."""
     h = self.config.block_half
     rots = jax.vmap(quat_to_mat)(blocks[:, 3:])
     local = jnp.einsum("nji,nj->ni", rots, tip[None] - blocks[:, :3])
-    dist = jnp.linalg.norm(local - jnp.clip(local, -h, h), axis=1)
+    dist = jnp.where(active, jnp.linalg.norm(local - jnp.clip(local, -h, h), axis=1), jnp.inf)
     i = jnp.argmin(dist)
     return i, dist[i]
 

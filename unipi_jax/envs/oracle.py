@@ -12,15 +12,18 @@ interpolated pose, warm-started from the current joints, plus the phase's
 suction command. One control step = one video frame. After the schedule the
 oracle holds the home pose with suction off (no-op padding).
 
-The suction command switches only at multiples of 4 control steps (steps 16,
-36, 40 and 60), the plan frame stride (paper A.1), and stays off for at least 4
-steps at each release: the inverse dynamics' label of a plan frame pair (the
-action of the pair's last control step) then carries every grasp and release.
-With the earlier 3-step paint release (steps 36-38, between two plan frames),
-replaying those labels solved no scene. Making every phase a multiple of 4
-steps instead (shorter descents, longer releases) cost about 3% oracle success
-(blocks tumbling after the release), so the durations stay close to the
-original schedule and only the suction switches are aligned.
+Every choice the oracle makes can be read off the first frame and the
+instruction (``PaintPlaceTask`` documents the rule): it takes the white block
+nearest to the bowl of the goal colour, and puts it at the box centre (Place) or
+at ``relation_offset`` from the reference block along the named direction
+(Relation).
+
+Plan-frame alignment. The suction command switches only on plan frames (steps
+12, 36, 40 and 64: multiples of the 4-step plan frame stride of paper A.1), and
+every grasp, regrasp and release dwell lasts 4 steps, one plan stride: the
+inverse dynamics' label of a plan frame pair (the action of the pair's last
+control step) then carries every grasp and release. The lowering phases are 7
+steps long, so a block arrives at its release height with the arm at rest.
 """
 import numpy as np
 
@@ -38,20 +41,20 @@ IK_ITERATIONS = 12
 
 # (name, duration in control steps, waypoint at the phase's end, suction on)
 PHASES = (
-    ("approach", 11, "pick_hover", False),
+    ("approach", 7, "pick_hover", False),
     ("descend", 5, "pick", False),
-    ("grasp", 2, "pick", True),
+    ("grasp", 4, "pick", True),
     ("lift", 5, "pick_hover", True),
     ("carry_to_bowl", 8, "bowl_hover", True),
-    ("lower_in_bowl", 5, "bowl_release", True),
+    ("lower_in_bowl", 7, "bowl_release", True),
     ("release_paint", 4, "bowl_release", False),
-    ("regrasp", 2, "bowl_grasp", True),
+    ("regrasp", 4, "bowl_grasp", True),
     ("lift_from_bowl", 5, "bowl_hover", True),
     ("carry_to_box", 8, "place_hover", True),
-    ("lower_in_box", 5, "place_release", True),
-    ("release", 2, "place_release", False),
+    ("lower_in_box", 7, "place_release", True),
+    ("release", 4, "place_release", False),
     ("retreat", 5, "place_hover", False),
-    ("home", 8, "home", False),
+    ("home", 6, "home", False),
 )
 WAYPOINTS = ("home", "pick_hover", "pick", "bowl_hover", "bowl_release", "bowl_grasp",
              "place_hover", "place_release")

@@ -18,9 +18,19 @@ frame); in place episodes block 0 is parked off the table. This is the closest
 single-demonstration form of the paper's task: the robot must paint a white
 block and place it so that the relation to an existing block holds, and the
 reference position does not reveal the relation. Every episode has a bowl of
-the goal colour (bowl colours are distinct). Block 1 is the block the scripted
-oracle uses; it starts white like blocks 2.. (same distribution, so the index
-carries no information).
+the goal colour (bowl colours are distinct).
+
+The oracle's choices follow from the first frame and the instruction alone:
+  * it takes the white block nearest to the bowl of the goal colour
+    (`PaintPlaceTask.pick_block`; blocks 1.. all start white);
+  * Place: it puts the block at the box centre (`place_jitter`, default 0);
+    Relation: at `relation_offset` from the reference block along the named
+    direction (the reference block is visible in the box).
+
+Progress (`PaintPlaceEnv.progress`, for failure breakdowns): flags that turn on
+during an episode and stay on, in the order of the task (`PROGRESS_STAGES`):
+a white block was grasped; a block took the goal colour; a block of the goal
+colour was grasped; a block of the goal colour rests in the box; the goal holds.
 """
 import dataclasses
 
@@ -34,6 +44,7 @@ from unipi_jax.envs import core, language, registry, robot
 from unipi_jax.envs.tasks import paint_place_success as checks
 
 SPLITS = ("seen", "novel", "all")
+PROGRESS_STAGES = ("grasped", "painted", "regrasped", "placed", "success")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,7 +57,8 @@ class PaintPlaceConfig(core.EnvConfig):
     place_fraction: probability that reset draws a Place (vs Relation) goal.
     relation_offset: centre distance the oracle leaves along the relation axis (m).
     ref_jitter: half range of the reference block's offset from the box centre (m, box frame).
-    place_jitter: half range of the oracle's place target around the box centre (m, box frame).
+    place_jitter: half range of the oracle's Place target around the box centre (m, box frame);
+      0 (default) keeps the target at the centre, so it can be inferred from the first frame.
     paint_z: a released block paints when its centre is below block_half + paint_z.
     episode_length: control steps per episode (video frames - 1).
     edge_margin, z_tol, rel_margin, rel_lateral: success tolerances (SuccessConfig).
@@ -59,7 +71,7 @@ class PaintPlaceConfig(core.EnvConfig):
   place_fraction: float = 0.5
   relation_offset: float = 0.06
   ref_jitter: float = 0.015
-  place_jitter: float = 0.04
+  place_jitter: float = 0.0
   paint_z: float = 0.006
   episode_length: int = 80
   edge_margin: float = 0.005
@@ -92,20 +104,25 @@ class PaintPlaceTask:
     block_colour: int32[num_blocks], colour index of each block, -1 = white.
     bowl_colour: int32[num_bowls], colour index of each bowl (distinct).
     goal_bowl: int32, the bowl of the goal colour.
-    pick_pos: float[3], initial centre of block 1 (the oracle's block).
-    place_pos: float[3], where the oracle puts block 1 (satisfies the goal).
+    pick_block: int32, the oracle's block: the white block (index >= 1) nearest to the goal bowl.
+    pick_pos: float[3], initial centre of the oracle's block.
+    place_pos: float[3], where the oracle puts its block (satisfies the goal).
+    progress: bool[len(PROGRESS_STAGES)], stages reached so far (see the module docstring).
   """
   goal: jax.Array
   block_colour: jax.Array
   bowl_colour: jax.Array
   goal_bowl: jax.Array
+  pick_block: jax.Array
   pick_pos: jax.Array
   place_pos: jax.Array
+  progress: jax.Array
 
 
 class PaintPlaceEnv(core.Env):
   """Paint white blocks in bowls, then place them in the box as instructed."""
   config_cls = PaintPlaceConfig
+  PROGRESS_STAGES = PROGRESS_STAGES
 
   def __init__(self, config=None):
     super().__init__(config)
@@ -171,8 +188,11 @@ class PaintPlaceEnv(core.Env):
     active = state.block_active.at[0].set(relation)
     colour = jnp.full(c.num_blocks, -1, jnp.int32).at[0].set(jnp.where(relation, goal[3], -1))
     place_pos = self._place_target(k_place, goal, ref_pos, box_pos, box_yaw)
+    bowl_xy = state.data.mocap_pos[np.asarray(s.bowl_mocap)][goal_bowl, :2]
+    pick = 1 + jnp.argmin(jnp.linalg.norm(blocks_rest[:, :2] - bowl_xy, axis=1)).astype(jnp.int32)
     task = PaintPlaceTask(goal=goal, block_colour=colour, bowl_colour=bowl_colour,
-                          goal_bowl=goal_bowl, pick_pos=blocks_rest[0, :3], place_pos=place_pos)
+                          goal_bowl=goal_bowl, pick_block=pick, pick_pos=blocks_rest[pick - 1, :3],
+                          place_pos=place_pos, progress=jnp.zeros(len(PROGRESS_STAGES), bool))
     state = state.replace(data=state.data.replace(qpos=qpos), block_active=active, task=task)
     return state.replace(geom_rgba=self._colour_geoms(state))
 
@@ -208,8 +228,8 @@ class PaintPlaceEnv(core.Env):
     return rgba.at[self._bowl_geom, :3].set(self._colour_rgba[t.bowl_colour, :3])
 
   def task_step(self, prev, state, action):
-    """Paints every released block resting inside a bowl with that bowl's colour."""
-    del prev, action
+    """Paints every released block resting inside a bowl with that bowl's colour; updates progress."""
+    del action
     c = self.config
     pos = self.block_pos(state)
     bowls = state.data.mocap_pos[np.asarray(self.scene.bowl_mocap)]
@@ -220,7 +240,28 @@ class PaintPlaceEnv(core.Env):
     painted = jnp.any(inside, axis=1)
     colour = jnp.where(painted, state.task.bowl_colour[bowl], state.task.block_colour)
     state = state.replace(task=state.task.replace(block_colour=colour))
+    state = state.replace(task=state.task.replace(progress=self._progress_now(prev, state)))
     return state.replace(geom_rgba=self._colour_geoms(state))
+
+  def _progress_now(self, prev, state):
+    """prev's progress flags or-ed with what holds after this step (see PROGRESS_STAGES)."""
+    t = state.task
+    goal_colour = t.block_colour == t.goal[1]
+    held = jnp.maximum(state.attached, 0)
+    holding = state.attached >= 0
+    box_pos, box_yaw = self.box_pose(state)
+    in_box = checks.in_box(self.block_pos(state), self.resting(state), box_pos, box_yaw,
+                           self.success_cfg)
+    now = jnp.stack([holding & (prev.task.block_colour[held] < 0),
+                     jnp.any(goal_colour & state.block_active),
+                     holding & goal_colour[held],
+                     jnp.any(in_box & goal_colour),
+                     self.success(state)])
+    return prev.task.progress | now
+
+  def progress(self, state):
+    """bool[..., len(PROGRESS_STAGES)] stages reached so far (works on batched states)."""
+    return state.task.progress
 
   # ---- queries ------------------------------------------------------------
 
