@@ -29,6 +29,16 @@ def base_config(kind):
   c.idm.frame_gap = 1             # the pair (x_t, x_{t+gap})
   c.idm.action_offset = 0         # target action a_{t+offset}
   c.idm.num_episodes = 0          # 0: all training episodes; A.2 uses a subset
+  c.idm.action_space = "joints_raw"  # unipi_jax.planning.actions.SPACES; "joints_raw" = A.2
+  c.idm.suction_weight = 1.0      # weight of the suction cross-entropy ("joints" / "tip")
+  c.idm.augment = ml_collections.ConfigDict()   # unipi_jax.training.augment (0 = off)
+  c.idm.augment.shift = 0         # pixels, same shift for both frames of a pair
+  c.idm.augment.brightness = 0.0  # frames in [-1, 1]
+  c.idm.augment.contrast = 0.0
+  c.idm.augment.noise = 0.0       # max std of Gaussian pixel noise
+  c.idm.augment.generated_prob = 0.0  # per frame: blur + noise ("looks generated")
+  c.idm.augment.blur_max = 0.0    # max blur std (pixels)
+  c.idm.augment.generated_noise = 0.0  # max noise std of a "generated" frame
 
   c.text = ml_collections.ConfigDict()
   c.text.encoder = "learned"      # "learned" (trained jointly) or "t5" (frozen, cached)
@@ -50,6 +60,7 @@ def base_config(kind):
   c.diffusion.prediction = "v"
   c.diffusion.weighting = "v"
   c.diffusion.cond_drop = 0.1     # classifier-free guidance dropout
+  c.diffusion.change_weight = 0.0  # extra loss weight on pixels that differ from the first frame
 
   c.optim = ml_collections.ConfigDict()
   c.optim.lr = 1e-4               # A.1, A.2
@@ -106,6 +117,10 @@ def idm_overrides():
   o = ml_collections.ConfigDict()
   o.features = config_dict.placeholder(int)
   o.dtype = config_dict.placeholder(str)
+  o.head = config_dict.placeholder(str)          # IDMConfig.head
+  o.keypoints = config_dict.placeholder(int)
+  o.downsample = config_dict.placeholder(int)
+  o.flatten_features = config_dict.placeholder(int)
   return o
 
 

@@ -121,3 +121,31 @@ def test_bad_objective_args_raise():
     diffusion.drop_condition({"a": jnp.ones((2,))}, jax.random.key(0), 1.5)
   with pytest.raises(ValueError, match="batch"):
     diffusion.drop_condition({"a": jnp.ones((2,)), "b": jnp.ones((3,))}, jax.random.key(0), 0.5)
+
+
+def test_pixel_weight_is_a_weighted_mean_by_hand():
+  from unipi_jax.diffusion.objectives import per_example_loss
+  x0 = jnp.zeros((1, 4))
+  noise = jnp.zeros((1, 4))
+  pred = jnp.asarray([[1.0, 0.0, 0.0, 2.0]])  # x0-prediction: squared errors 1, 0, 0, 4
+  logsnr = jnp.zeros((1,))
+  plain = per_example_loss(pred, x0, noise, logsnr, prediction="x0", weighting="x0")
+  np.testing.assert_allclose(plain, [5.0 / 4], rtol=1e-6)
+  w = jnp.asarray([[1.0, 1.0, 1.0, 3.0]])  # (1 + 0 + 0 + 3 * 4) / (1 + 1 + 1 + 3)
+  weighted = per_example_loss(pred, x0, noise, logsnr, prediction="x0", weighting="x0",
+                              pixel_weight=w)
+  np.testing.assert_allclose(weighted, [13.0 / 6], rtol=1e-6)
+
+
+def test_change_weight_marks_pixels_that_differ_from_the_first_frame():
+  from unipi_jax.training.steps import change_weight
+  first = jnp.zeros((1, 2, 2, 3))
+  video = jnp.zeros((1, 2, 2, 2, 3)).at[0, 1, 0, 1, 2].set(0.5).at[0, 0, 1, 1, 0].set(0.05)
+  assert change_weight(video, first, 0.0) is None
+  w = np.asarray(change_weight(video, first, 4.0))
+  assert w.shape == (1, 2, 2, 2, 1)
+  expect = np.ones_like(w)
+  expect[0, 1, 0, 1, 0] = 5.0  # changed by 0.5 > 0.1; the 0.05 change is below the threshold
+  np.testing.assert_array_equal(w, expect)
+  with pytest.raises(ValueError, match="change_weight=-1"):
+    change_weight(video, first, -1.0)

@@ -118,16 +118,26 @@ def loss_weight(logsnr, prediction, weighting, min_snr_gamma=5.0):
 
 
 def per_example_loss(pred, x0, noise, logsnr, *, prediction="v", weighting="v",
-                     min_snr_gamma=5.0):
-  """Weighted MSE per example (mean over all non-batch entries), shape [B]."""
+                     min_snr_gamma=5.0, pixel_weight=None):
+  """Weighted MSE per example, shape [B].
+
+  The MSE is the mean over all non-batch entries, or with `pixel_weight` (an
+  array broadcastable to x0, >= 0) the weighted mean sum(w err) / sum(w) per
+  example, so the loss keeps its scale whatever the weights.
+  """
   target = prediction_from_x0_eps(x0, noise, logsnr, prediction)
   err = jnp.square(pred.astype(jnp.float32) - target.astype(jnp.float32))
-  mse = jnp.mean(jnp.reshape(err, (err.shape[0], -1)), axis=1)
+  flat = lambda a: jnp.reshape(a, (a.shape[0], -1))
+  if pixel_weight is None:
+    mse = jnp.mean(flat(err), axis=1)
+  else:
+    w = jnp.broadcast_to(jnp.asarray(pixel_weight, jnp.float32), err.shape)
+    mse = jnp.sum(flat(w * err), axis=1) / jnp.maximum(jnp.sum(flat(w), axis=1), 1e-12)
   return loss_weight(logsnr, prediction, weighting, min_snr_gamma) * mse
 
 
 def diffusion_loss(denoise_fn, x0, rng, *, cond, schedule, prediction="v", weighting="v",
-                   cond_drop_prob=0.0, min_snr_gamma=5.0):
+                   cond_drop_prob=0.0, min_snr_gamma=5.0, pixel_weight=None):
   """Denoising loss of `denoise_fn(z_t, logsnr [B], cond)` on a batch x0 [B, ...]; scalar.
 
   rng is split into (t, noise, condition dropout) keys in that order. With
@@ -150,4 +160,5 @@ def diffusion_loss(denoise_fn, x0, rng, *, cond, schedule, prediction="v", weigh
   if pred.shape != x0.shape:
     raise ValueError(f"denoise_fn returned shape {pred.shape}, expected x0's shape {x0.shape}")
   return jnp.mean(per_example_loss(pred, x0, noise, logsnr, prediction=prediction,
-                                   weighting=weighting, min_snr_gamma=min_snr_gamma))
+                                   weighting=weighting, min_snr_gamma=min_snr_gamma,
+                                   pixel_weight=pixel_weight))

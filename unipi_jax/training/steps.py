@@ -4,7 +4,8 @@ Everything here is pure; `loop.py` jits it with shardings and donation.
 
 planner: first-frame + text conditioned video diffusion on the coarse clip.
 tsr:     the same objective on the fine clip, also conditioned on the coarse clip.
-idm:     inverse dynamics, MSE between predicted and demonstrated 7-D actions.
+idm:     inverse dynamics on frame pairs, labels in the run's action space
+         (`planning.actions`), optionally on augmented frames.
 """
 import functools
 
@@ -48,19 +49,66 @@ def video_loss(params, batch, rng, *, model, config):
   cond = video_cond(batch)
   if not (isinstance(p, (int, float)) and p == 0):
     cond = drop_condition(cond, jax.random.split(r_loss, 3)[2], p, keys=TEXT_KEYS)
+  video = to_float(batch["video"])
   loss = diffusion_loss(
-      denoise_fn, to_float(batch["video"]), r_loss, cond=cond,
+      denoise_fn, video, r_loss, cond=cond,
       schedule=make_schedule(config), prediction=config.diffusion.prediction,
-      weighting=config.diffusion.weighting, cond_drop_prob=0.0)
+      weighting=config.diffusion.weighting, cond_drop_prob=0.0,
+      pixel_weight=change_weight(video, to_float(batch["first_frame"]),
+                                 float(config.diffusion.get("change_weight", 0.0))))
   return loss, {}
 
 
-def idm_loss(params, batch, rng, *, model, config):
-  """Mean squared error of the predicted action (paper A.2)."""
-  del config
-  pred = model.apply({"params": params}, to_float(batch["frames"]), rngs={"dropout": rng})
-  err = jnp.square(pred.astype(jnp.float32) - batch["action"])
-  return jnp.mean(err), {"action_mae": jnp.mean(jnp.abs(pred - batch["action"]))}
+CHANGE_THRESHOLD = 0.1  # in [-1, 1] pixel units: about 13 of 255 grey levels
+
+
+def change_weight(video, first_frame, weight):
+  """Per-pixel loss weights float[B, T, H, W, 1]: 1 + `weight` where a frame differs from the
+  first frame (max over channels > CHANGE_THRESHOLD), i.e. on the arm and the moved blocks; None
+  when `weight` is 0. Most pixels of a table-top video never change; these are the ones the
+  plan is about."""
+  if weight == 0:
+    return None
+  if weight < 0:
+    raise ValueError(f"diffusion.change_weight={weight}; expected >= 0")
+  diff = jnp.max(jnp.abs(video - first_frame[:, None]), axis=-1, keepdims=True)
+  return 1.0 + weight * (diff > CHANGE_THRESHOLD).astype(jnp.float32)
+
+
+def idm_loss(params, batch, rng, *, model, config, augment=True):
+  """Inverse-dynamics loss of one batch of frame pairs and demo actions.
+
+  The labels come from the demo actions in the run's action space
+  (`planning.actions`): "joints_raw" is the paper's MSE on the raw 7-D action
+  (A.2); "joints" / "tip" regress the normalised target (MSE) and classify
+  suction with sigmoid cross-entropy on the last output's logit, weighted by
+  `idm.suction_weight`. With `augment`, the frames are augmented first
+  (`training.augment`, settings `idm.augment`). Aux metrics: "action_mae" (of
+  the network outputs against their targets), "tip_err_cm" (mean tool-tip error
+  by forward kinematics), "suction_acc".
+  """
+  from unipi_jax.planning import actions as actions_lib
+  from unipi_jax.training import augment as augment_lib
+  space = actions_lib.space_of_config(config)
+  frames = to_float(batch["frames"])
+  idm_cfg = config.get("idm", {})
+  aug = augment_lib.from_config(idm_cfg.get("augment", None))
+  r_model, r_aug = jax.random.fold_in(rng, 0), jax.random.fold_in(rng, 1)
+  if augment and aug.active:
+    frames = augment_lib.augment_pairs(frames, r_aug, aug)
+  pred = model.apply({"params": params}, frames, rngs={"dropout": r_model}).astype(jnp.float32)
+  demo = batch["action"].astype(jnp.float32)
+  target = space.normalise(space.labels(demo))
+  decoded = space.decode(pred)
+  aux = {"action_mae": jnp.mean(jnp.abs(pred - target)),
+         "tip_err_cm": jnp.mean(actions_lib.tip_error_cm(decoded, demo, space)),
+         "suction_acc": jnp.mean(actions_lib.suction_correct(decoded, demo).astype(jnp.float32))}
+  if not space.suction_logit:
+    return jnp.mean(jnp.square(pred - target)), aux
+  pos = jnp.mean(jnp.square(pred[..., :-1] - target[..., :-1]))
+  bce = jnp.mean(optax.sigmoid_binary_cross_entropy(pred[..., -1], target[..., -1]))
+  aux.update(pos_mse=pos, suction_bce=bce)
+  return pos + float(idm_cfg.get("suction_weight", 1.0)) * bce, aux
 
 
 def loss_fn(config, model):
@@ -99,4 +147,6 @@ def make_eval_step(config, model):
   """`eval_step(params, batch, rng) -> loss` (no dropout of the condition for idm; same
   objective otherwise), used on held-out episodes with the EMA parameters."""
   loss = loss_fn(config, model)
+  if config.kind == "idm":
+    loss = functools.partial(idm_loss, model=model, config=config, augment=False)
   return lambda params, batch, rng: loss(params, batch, rng)[0]
