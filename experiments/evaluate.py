@@ -1,6 +1,6 @@
-"""Evaluate UniPi (or the scripted oracle, or the IDM on the oracle's video) on seen and novel instructions.
+"""Evaluate UniPi (or the scripted oracle, the IDM on the oracle's video, or the replayed demo labels) on seen and novel instructions.
 
-  python -m experiments.evaluate --workdir DIR --episodes N [--policy unipi|oracle|idm_oracle] [--batch B]
+  python -m experiments.evaluate --workdir DIR --episodes N [--policy unipi|oracle|idm_oracle|replay] [--batch B]
 
 DIR is a main-job workdir (see experiments/reproduce.py): DIR/data holds the
 dataset (the environment is rebuilt from its manifest), DIR/{planner,tsr,idm}
@@ -21,7 +21,8 @@ def parse_args(argv):
   p.add_argument("--workdir", required=True)
   p.add_argument("--episodes", type=int, required=True, help="episodes per split")
   p.add_argument("--policy", default="unipi", choices=runner.POLICIES,
-                 help="idm_oracle: the inverse dynamics on the oracle's video (a perfect planner)")
+                 help="idm_oracle: the inverse dynamics on the oracle's video (a perfect planner); "
+                 "replay: the demos' plan-level labels through the executor")
   p.add_argument("--batch", type=int, default=16, help="scenes per jitted batch")
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--splits", default="seen,novel")
@@ -46,8 +47,25 @@ def parse_args(argv):
   return p.parse_args(argv)
 
 
+SPLITS = ("seen", "novel")
+
+
+def check_args(a):
+  """ValueError naming a bad --splits / --episodes / --batch value, before anything loads."""
+  splits = tuple(a.splits.split(","))
+  bad = [s for s in splits if s not in SPLITS]
+  if bad or len(set(splits)) != len(splits):
+    raise ValueError(f"--splits={a.splits!r}: {bad or 'a repeated split'}; expected a "
+                     f"comma-separated subset of {','.join(SPLITS)}")
+  for name in ("episodes", "batch", "num_steps"):
+    if getattr(a, name) < 1:
+      raise ValueError(f"--{name}={getattr(a, name)}; expected >= 1")
+  return splits
+
+
 def main(argv=None):
   a = parse_args(sys.argv[1:] if argv is None else argv)
+  splits = check_args(a)
   coarse = SampleConfig(a.guidance_weight, a.sampler, a.num_steps)
   tsr = SampleConfig(a.guidance_weight if a.tsr_guidance_weight is None else a.tsr_guidance_weight,
                      a.sampler, a.tsr_num_steps or a.num_steps)
@@ -58,7 +76,7 @@ def main(argv=None):
   results = runner.evaluate_workdir(
       a.workdir, policy=a.policy, episodes=a.episodes, batch_size=a.batch, seed=a.seed,
       out_dir=a.out, coarse_sampling=coarse, tsr_sampling=tsr, execution=execution,
-      num_actions=a.num_actions or None, splits=tuple(a.splits.split(",")),
+      num_actions=a.num_actions or None, splits=splits,
       max_videos=a.videos, dirs=dirs, use_tsr=not a.no_tsr)
   print(results["markdown_table"])
   print(json.dumps({"out": results["out_dir"]}))
@@ -66,4 +84,5 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-  main()
+  from experiments.cli import run_main
+  run_main(main, prog="experiments.evaluate")

@@ -209,36 +209,39 @@ def stage_train(c, workdir, kind):
   return _record(workdir, kind, {"dir": os.path.join(workdir, kind), "steps": int(state.step)})
 
 
-def run_stage_processes(workdir, name, sets, kinds, optional=()):
-  """Runs `--stage KIND` for every kind in its own process, all at once; waits for all.
+def die_with_parent():
+  """preexec_fn of a stage process: Linux sends it SIGKILL when its parent dies (even by kill -9)."""
+  if sys.platform.startswith("linux"):
+    import ctypes
+    import signal
+    pr_set_pdeathsig = 1
+    ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, int(signal.SIGKILL), 0, 0, 0)
 
-  Each child logs to DIR/KIND.log, allocates accelerator memory on demand
-  (XLA_PYTHON_CLIENT_PREALLOCATE=false), so several share one device, and uses
-  this process's persistent compilation cache (JAX_COMPILATION_CACHE_DIR); the
-  data child also gets `data.xla_flags` appended to XLA_FLAGS. Raises
-  RuntimeError naming the failed stages and their logs, except for those in
-  `optional`, whose failure is only reported (they are then left out of the
-  result); when a required stage fails, the optional ones still running are
-  terminated. Returns {kind: stage result}.
-  """
-  import subprocess
 
-  import jax
-  c = apply_sets(get_config(name), sets)
-  base = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false")
-  cache = jax.config.jax_compilation_cache_dir
-  if cache:
-    base["JAX_COMPILATION_CACHE_DIR"] = os.path.abspath(cache)
-  procs = {}
-  for kind in kinds:
-    env = dict(base)
-    if kind == "data" and c.data.xla_flags:
-      env["XLA_FLAGS"] = " ".join(f for f in (base.get("XLA_FLAGS", ""), c.data.xla_flags) if f)
-    cmd = [sys.executable, "-m", "experiments.reproduce", "--workdir", workdir, "--config", name,
-           "--stage", kind] + [f"--set={item}" for item in sets]
-    log = open(os.path.join(workdir, f"{kind}.log"), "w")
-    procs[kind] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env), log)
-  failed, running = [], dict(procs)
+def stop_processes(procs, grace_s=10.0):
+  """SIGTERM to the processes still running, SIGKILL to those left after `grace_s`."""
+  alive = [p for p in procs if p.poll() is None]
+  for p in alive:
+    p.terminate()
+  t0 = time.perf_counter()
+  for p in alive:
+    try:
+      p.wait(timeout=max(0.1, grace_s - (time.perf_counter() - t0)))
+    except Exception:  # subprocess.TimeoutExpired
+      p.kill()
+      p.wait()
+
+
+def _terminate_on_sigterm():
+  """SIGTERM raises SystemExit in the main thread, so that `finally` blocks stop the children."""
+  import signal
+  import threading
+  if threading.current_thread() is threading.main_thread():
+    return signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+  return None
+
+
+def _wait_stages(workdir, running, failed, optional):
   while running:
     for kind, (proc, log) in list(running.items()):
       code = proc.poll()
@@ -256,6 +259,47 @@ def run_stage_processes(workdir, name, sets, kinds, optional=()):
             if other in optional:
               running[other][0].terminate()
     time.sleep(0.5)
+
+
+def run_stage_processes(workdir, name, sets, kinds, optional=()):
+  """Runs `--stage KIND` for every kind in its own process, all at once; waits for all.
+
+  Each child logs to DIR/KIND.log, allocates accelerator memory on demand
+  (XLA_PYTHON_CLIENT_PREALLOCATE=false), so several share one device, and uses
+  this process's persistent compilation cache (JAX_COMPILATION_CACHE_DIR); the
+  data child also gets `data.xla_flags` appended to XLA_FLAGS. Raises
+  RuntimeError naming the failed stages and their logs, except for those in
+  `optional`, whose failure is only reported (they are then left out of the
+  result); when a required stage fails, the optional ones still running are
+  terminated. Returns {kind: stage result}.
+  """
+  import subprocess
+
+  import jax
+  import signal
+  c = apply_sets(get_config(name), sets)
+  previous = _terminate_on_sigterm()
+  base = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false")
+  cache = jax.config.jax_compilation_cache_dir
+  if cache:
+    base["JAX_COMPILATION_CACHE_DIR"] = os.path.abspath(cache)
+  procs = {}
+  for kind in kinds:
+    env = dict(base)
+    if kind == "data" and c.data.xla_flags:
+      env["XLA_FLAGS"] = " ".join(f for f in (base.get("XLA_FLAGS", ""), c.data.xla_flags) if f)
+    cmd = [sys.executable, "-m", "experiments.reproduce", "--workdir", workdir, "--config", name,
+           "--stage", kind] + [f"--set={item}" for item in sets]
+    log = open(os.path.join(workdir, f"{kind}.log"), "w")
+    procs[kind] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
+                                    preexec_fn=die_with_parent), log)
+  failed, running = [], dict(procs)
+  try:
+    _wait_stages(workdir, running, failed, optional)
+  finally:
+    stop_processes([p for p, _ in procs.values()])   # on an exception or a signal: no orphans
+    if previous is not None:
+      signal.signal(signal.SIGTERM, previous)
   fatal = [k for k in failed if k not in optional]
   if fatal:
     logs = ", ".join(os.path.join(workdir, f"{k}.log") for k in fatal)
@@ -343,12 +387,41 @@ def write_report(workdir, c, name, stages, seconds, results):
   return os.path.join(workdir, REPORT_MD)
 
 
+def check_config(c):
+  """ValueError naming a bad setting of the training or environment configs, before any stage."""
+  from unipi_jax.envs import registry
+  from unipi_jax.training.loop import check_sizes
+  registry.make_config(c.env, **c.env_overrides)
+  for kind in TRAIN_STAGES:
+    try:
+      check_sizes(training_config(kind, c.variant, c[kind], "", c.frame_stride))
+    except ValueError as e:
+      raise ValueError(f"{e}" if str(e).startswith(f"{kind}.") else f"{kind}.{e}") from None
+
+
+def completed_report(workdir, name, c):
+  """The report path when `workdir` already holds the finished run of config `name` = `c`."""
+  path = os.path.join(workdir, REPORT_JSON)
+  if not os.path.exists(path):
+    return None
+  with open(path) as f:
+    old = json.load(f)
+  same = old.get("config_name") == name and old.get("config") == json.loads(c.to_json())
+  return os.path.join(workdir, REPORT_MD) if same else None
+
+
 def run(workdir, name="quick", sets=()):
   """Runs every stage into `workdir`; returns the report path."""
   c = apply_sets(get_config(name), sets)
   if c.data.xla_flags and not c.parallel_train:
     raise ValueError(f"data.xla_flags={c.data.xla_flags!r} needs parallel_train=true (only then "
                      "does the data stage run in a process of its own)")
+  check_config(c)
+  done = completed_report(workdir, name, c)
+  if done:
+    print(f"[reproduce] {workdir} already holds the finished run of this config: {done} "
+          f"(delete {REPORT_JSON} to evaluate and report again)", flush=True)
+    return done
   os.makedirs(workdir, exist_ok=True)
   stages, seconds, t_all = {}, {}, time.perf_counter()
   plan = ["data"] + (["train"] if c.parallel_train else list(TRAIN_STAGES)) + ["eval"]
@@ -399,6 +472,7 @@ def main(argv=None):
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
   if a.stage:
     c = apply_sets(get_config(a.config), a.set)
+    check_config(c)
     os.makedirs(a.workdir, exist_ok=True)
     if a.stage == "data":
       return stage_data(c, a.workdir)
@@ -409,4 +483,5 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-  main()
+  from experiments.cli import run_main
+  run_main(main, prog="experiments.reproduce")

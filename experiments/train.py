@@ -5,7 +5,9 @@
 
 The config file's docstring gives its launch commands. A workdir that already
 holds the same run is resumed; one holding a different run is refused unless
---overwrite (which deletes it). On several hosts set JAX_COORDINATOR_ADDRESS,
+--overwrite (which replaces it once the new run's inputs loaded; a directory
+that is not a run is never deleted). Errors are one line with exit status 2
+(--debug: the traceback). On several hosts set JAX_COORDINATOR_ADDRESS,
 JAX_NUM_PROCESSES and JAX_PROCESS_ID (or pass --distributed to auto-detect).
 """
 import importlib.util
@@ -61,10 +63,22 @@ def main(argv):
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
   from unipi_jax.training import sharding
   sharding.maybe_initialize_distributed(force=_DISTRIBUTED.value)
+  from unipi_jax.training.checkpoint import WorkdirMismatchError
   from unipi_jax.training.loop import train_and_evaluate
-  train_and_evaluate(_CONFIG.value, _WORKDIR.value, overwrite=_OVERWRITE.value)
+  try:
+    train_and_evaluate(_CONFIG.value, _WORKDIR.value, overwrite=_OVERWRITE.value)
+  except WorkdirMismatchError as e:
+    if "different config" in str(e) and not _OVERWRITE.value:
+      raise WorkdirMismatchError(f"{e} (or pass --overwrite to replace it once the new run's "
+                                 "inputs load)") from e
+    raise
+
+
+def _cli():
+  check_overrides(sys.argv[1:])
+  app.run(main)
 
 
 if __name__ == "__main__":
-  check_overrides(sys.argv[1:])
-  app.run(main)
+  from experiments.cli import run_main
+  run_main(_cli, prog="experiments.train")

@@ -7,8 +7,9 @@ The lock is `DIR/.lock`, held with `fcntl.flock` (the kernel drops it when the
 holder dies, even by kill -9) and holding the holder's pid and host. A second
 live writer gets `LockHeldError` naming that pid. A lock file still naming a
 pid after its holder died is stale: the next writer takes it over and says so
-on stderr. The file is emptied, not removed, on release (removing it would let
-two writers lock two different files of the same name).
+on stderr. Release removes the file while still holding it; a writer that
+opened the removed file notices (another inode under the name) and retries,
+so two writers never hold two files of the same name.
 """
 import fcntl
 import json
@@ -59,16 +60,24 @@ class DirLock:
 
   def acquire(self):
     os.makedirs(self.directory, exist_ok=True)
-    f = open(self.path, "a+")
-    try:
-      fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-      holder = _read(f) or {}
-      f.close()
-      raise LockHeldError(
-          f"{self.what} {self.directory} is locked by pid {holder.get('pid', '?')} on "
-          f"{holder.get('host', '?')} (since {holder.get('since', '?')}); wait for it to "
-          f"finish or stop it (its lock file: {self.path})") from None
+    while True:
+      f = open(self.path, "a+")
+      try:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+      except BlockingIOError:
+        holder = _read(f) or {}
+        f.close()
+        raise LockHeldError(
+            f"{self.what} {self.directory} is locked by pid {holder.get('pid', '?')} on "
+            f"{holder.get('host', '?')} (since {holder.get('since', '?')}); wait for it to "
+            f"finish or stop it (its lock file: {self.path})") from None
+      try:
+        same = os.stat(self.path).st_ino == os.fstat(f.fileno()).st_ino
+      except FileNotFoundError:
+        same = False
+      if same:
+        break
+      f.close()          # the holder released (removed) it between our open and flock: retry
     old = _read(f)
     if old:
       self.took_over = old
@@ -87,9 +96,9 @@ class DirLock:
     if self._f is None:
       return
     try:
-      self._f.seek(0)
-      self._f.truncate()
-      self._f.flush()
+      os.unlink(self.path)         # while still locked; a waiter that opened it retries
+    except FileNotFoundError:
+      pass
     finally:
       fcntl.flock(self._f.fileno(), fcntl.LOCK_UN)
       self._f.close()

@@ -70,3 +70,8 @@ def test_carry_collection_equals_scan_collection():
   assert out["scan"]["frames"].shape == (2, env.config.episode_length + 1, 12, 16, 3)
   with pytest.raises(ValueError, match="collect='stack'"):
     generate.episode(env, jax.random.key(0), goals[0], 80, collect="stack")
+
+
+def test_a_task_without_instructions_is_rejected_by_name():
+  with pytest.raises(ValueError, match=r"--task 'blocks'.*no instructions.*\['paint_place'\]"):
+    generate.make_env("blocks", "seen", (24, 32))

@@ -118,3 +118,22 @@ def test_device_resident_sampling(tmp_path):
   np.testing.assert_array_equal(np.asarray(batch["actions"][:, 0, 0]), np.asarray(batch["seed"]))
   with pytest.raises(ValueError, match="unknown array 'pixels'"):
     dataset.DemoDataset.open(str(tmp_path)).load(["pixels"])
+
+
+def test_only_the_writers_own_temporary_files_are_removed(tmp_path):
+  (tmp_path / "notes.tmp-1").write_text("a user's file")
+  (tmp_path / "shard-00000.npz.tmp-99").write_bytes(b"half a shard")
+  (tmp_path / "manifest.json.tmp-7").write_text("{")
+  _write(tmp_path)
+  assert (tmp_path / "notes.tmp-1").read_text() == "a user's file"
+  assert not (tmp_path / "shard-00000.npz.tmp-99").exists()
+  assert not (tmp_path / "manifest.json.tmp-7").exists()
+
+
+def test_a_second_writer_of_a_dataset_is_refused(tmp_path):
+  from unipi_jax import locks
+  with locks.DirLock(str(tmp_path), "dataset being written"):
+    with pytest.raises(locks.LockHeldError, match=rf"locked by pid {os.getpid()}"):
+      _write(tmp_path)
+  assert not (tmp_path / store.MANIFEST).exists()
+  _write(tmp_path)                                   # released: the writer goes ahead

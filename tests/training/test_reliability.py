@@ -47,7 +47,7 @@ def test_overwrite_with_a_bad_data_dir_keeps_the_old_run(tmp_path, helpers):
   c = _idm(helpers, tmp_path / "no_such_dataset", 2)
   with pytest.raises(ValueError, match="no_such_dataset"):
     loop.train_and_evaluate(c, str(work), overwrite=True, model=helpers.PairMLP())
-  assert sorted(set(os.listdir(work)) - {locks.LOCK_FILE}) == before   # nothing deleted
+  assert sorted(os.listdir(work)) == before            # nothing deleted, no staging left
   assert os.listdir(work / "checkpoints") == ["2"]
   assert (work / "metrics.jsonl").read_text() == '{"step": 2, "loss": 1.0}\n'
 
@@ -84,7 +84,7 @@ def test_failed_start_does_not_block_the_corrected_retry(tmp_path, helpers):
   bad = _idm(helpers, tmp_path / "typo", 2)
   with pytest.raises(ValueError, match="typo"):
     loop.train_and_evaluate(bad, str(work), model=helpers.PairMLP())
-  assert sorted(os.listdir(work)) == [locks.LOCK_FILE]   # no config.json was written
+  assert os.listdir(work) == []                           # no config.json was written
   # a config.json of a start that never checkpointed does not block a different config
   checkpoint.write_config(str(work), bad)
   good = _idm(helpers, tmp_path / "data", 2)
@@ -124,7 +124,7 @@ def test_lock_second_live_writer_and_stale_takeover(tmp_path, helpers, capsys):
     assert lock.took_over["pid"] == holder.pid
     assert json.loads((d / locks.LOCK_FILE).read_text())["pid"] == os.getpid()
   assert f"stale lock of pid {holder.pid} (not running" in capsys.readouterr().err
-  assert (d / locks.LOCK_FILE).read_text() == ""          # released: emptied
+  assert not (d / locks.LOCK_FILE).exists()               # released: removed
   with locks.DirLock(str(d)) as lock:
     assert lock.took_over is None                          # a clean release is not stale
 

@@ -100,7 +100,18 @@ def parse_resolution(text):
   return h, w
 
 
+def check_demo_env(env_name):
+  """ValueError unless environment `env_name` has instructions (a seen/novel split) for demos."""
+  from unipi_jax.envs import registry
+  if not hasattr(registry.make_config(env_name), "split"):
+    ok = [n for n in registry.names() if hasattr(registry.make_config(n), "split")]
+    raise ValueError(f"--task {env_name!r}: this environment has no instructions (no seen/novel "
+                     f"split) and no oracle, so no demonstrations can be generated from it; "
+                     f"tasks with demonstrations: {ok}")
+
+
 def make_env(env_name, split, resolution, **overrides):
+  check_demo_env(env_name)
   h, w = parse_resolution(resolution) if isinstance(resolution, str) else resolution
   return registry.make(env_name, split=split, height=h, width=w, **overrides)
 

@@ -1,9 +1,15 @@
-"""Resumable, atomic writing of a sharded dataset from a shard-producing function."""
+"""Resumable, atomic writing of a sharded dataset from a shard-producing function.
+
+One writer at a time: `DIR/.lock` (unipi_jax.locks) is held while writing. On
+start, only the temporary files of this writer's own names are removed.
+"""
 import glob
 import os
+import re
 
 import tqdm
 
+from unipi_jax import locks
 from unipi_jax.data import store
 from unipi_jax.envs import language
 
@@ -14,8 +20,19 @@ def _same_run(m, env, split, config, episodes, episodes_per_shard):
   return {k: (m.get(k), v) for k, v in want.items() if m.get(k) != v}
 
 
+def _own_tmp_files(directory):
+  """Leftover temporary files of this writer's own files (shards, manifest, split), by name.
+
+  Only `<shard-NNNNN.npz|manifest.json|split.json>.tmp-<pid>` (unipi_jax.atomic's
+  names for what this module writes) match; a user's `notes.tmp-1` does not.
+  """
+  pattern = re.compile(r"^(shard-\d{5}\.npz|%s|%s)\.tmp-\d+$" % (
+      re.escape(store.MANIFEST), re.escape(store.SPLIT)))
+  return sorted(os.path.join(directory, n) for n in os.listdir(directory) if pattern.match(n))
+
+
 def _clean_tmp(directory):
-  for path in glob.glob(os.path.join(directory, "*.tmp-*")):
+  for path in _own_tmp_files(directory):
     os.remove(path)
 
 
@@ -35,7 +52,14 @@ def write_dataset(out_dir, make_shard, *, env, split, config, episodes, episodes
   """
   if episodes < 1 or episodes_per_shard < 1:
     raise ValueError(f"episodes ({episodes}) and episodes_per_shard ({episodes_per_shard}) must be >= 1")
-  os.makedirs(out_dir, exist_ok=True)
+  with locks.DirLock(out_dir, "dataset being written"):
+    return _write_locked(out_dir, make_shard, env=env, split=split, config=config,
+                         episodes=episodes, episodes_per_shard=episodes_per_shard,
+                         lang_split=lang_split, overwrite=overwrite, progress=progress)
+
+
+def _write_locked(out_dir, make_shard, *, env, split, config, episodes, episodes_per_shard,
+                  lang_split, overwrite, progress):
   _clean_tmp(out_dir)
   manifest = _start_manifest(out_dir, env, split, config, episodes, episodes_per_shard, overwrite)
   language.save_split(lang_split, os.path.join(out_dir, store.SPLIT))
@@ -72,7 +96,7 @@ def _start_manifest(out_dir, env, split, config, episodes, episodes_per_shard, o
     diff = _same_run(m, env, split, config, episodes, episodes_per_shard)
     if diff:
       raise ValueError(f"{out_dir} holds a different run ({diff}, as (found, requested)); "
-                       "use another directory or overwrite=True")
+                       "use another directory or overwrite it (generate_data --overwrite)")
     return m
   if os.path.exists(path):
     for f in glob.glob(os.path.join(out_dir, "shard-*.npz")):

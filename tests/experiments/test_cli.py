@@ -1,0 +1,124 @@
+"""Command-line errors: one line naming the bad value, exit status 2, the traceback only with --debug."""
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from experiments import reproduce
+from unipi_jax.training import checkpoint
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+IDM = os.path.join(REPO, "experiments", "configs", "idm.py")
+
+
+def _run(*args, debug=False):
+  cmd = [sys.executable, "-m", *args] + (["--debug"] if debug else [])
+  env = dict(os.environ, JAX_PLATFORMS="cpu")
+  return subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+
+
+def _one_line_error(out, *needles):
+  assert out.returncode == 2, out.stderr[-2000:]
+  lines = [l for l in out.stderr.splitlines() if "error:" in l]
+  assert len(lines) == 1 and "Traceback" not in out.stderr, out.stderr[-2000:]
+  for n in needles:
+    assert n in lines[0], lines[0]
+  return lines[0]
+
+
+def test_evaluate_rejects_an_unknown_split_before_loading(tmp_path):
+  # the workdir does not even exist: the split is checked first
+  out = _run("experiments.evaluate", "--workdir", str(tmp_path / "none"), "--episodes", "1",
+             "--splits", "seen,foo")
+  _one_line_error(out, "--splits='seen,foo'", "['foo']", "seen,novel")
+  out = _run("experiments.evaluate", "--workdir", str(tmp_path / "none"), "--episodes", "1",
+             "--splits", "seen,foo", debug=True)
+  assert out.returncode == 1 and "Traceback" in out.stderr and "ValueError" in out.stderr
+
+
+def test_train_batch_size_zero_and_changed_config(tmp_path):
+  out = _run("experiments.train", f"--config={IDM}:tiny", f"--workdir={tmp_path / 'w'}",
+             "--config.train.batch_size=0")
+  _one_line_error(out, "train.batch_size=0", "expected an int >= 1")
+  assert not os.path.exists(tmp_path / "w" / checkpoint.CONFIG_FILE)
+  # a finished run with another learning rate: the train CLI (only) offers --overwrite
+  from experiments.configs import idm
+  work = tmp_path / "run"
+  os.makedirs(work / "checkpoints" / "2")
+  checkpoint.write_config(str(work), idm.get_config("tiny"))
+  out = _run("experiments.train", f"--config={IDM}:tiny", f"--workdir={work}",
+             "--config.optim.lr=0.5")
+  _one_line_error(out, "optim.lr: 0.001 (workdir) != 0.5 (now)", "--overwrite")
+  assert os.listdir(work / "checkpoints") == ["2"]
+
+
+def test_reproduce_rejects_an_unknown_training_key_before_the_data_stage(tmp_path):
+  out = _run("experiments.reproduce", "--workdir", str(tmp_path / "w"), "--set",
+             "planner.train.nonsense=1")
+  _one_line_error(out, "planner.train.nonsense")
+  assert not os.path.exists(tmp_path / "w" / "data")   # the data stage did not run
+  with pytest.raises(ValueError, match=r"planner.train.batch_size=0"):
+    reproduce.run(str(tmp_path / "w2"), "quick", ["planner.train.batch_size=0"])
+  with pytest.raises(ValueError, match=r"unknown config key\(s\) \['nonsense'\]"):
+    reproduce.run(str(tmp_path / "w2"), "quick", ["env_overrides.nonsense=1"])
+  assert not os.path.exists(tmp_path / "w2")
+
+
+def test_generate_data_rejects_a_task_without_instructions(tmp_path):
+  out = _run("experiments.generate_data", "--task", "blocks", "--episodes", "2", "--out",
+             str(tmp_path / "d"))
+  _one_line_error(out, "--task 'blocks'", "paint_place")
+  assert not os.path.exists(tmp_path / "d")
+
+
+def test_reproduce_rerun_after_completion_changes_nothing(tmp_path, capsys):
+  c = reproduce.get_config("quick")
+  report = {"config_name": "quick", "config": json.loads(c.to_json()), "seconds": {"total": 1.0}}
+  (tmp_path / reproduce.REPORT_JSON).write_text(json.dumps(report))
+  (tmp_path / reproduce.REPORT_MD).write_text("table")
+  assert reproduce.run(str(tmp_path), "quick") == str(tmp_path / reproduce.REPORT_MD)
+  assert json.loads((tmp_path / reproduce.REPORT_JSON).read_text()) == report
+  assert sorted(os.listdir(tmp_path)) == [reproduce.REPORT_JSON, reproduce.REPORT_MD]
+  assert "already holds the finished run" in capsys.readouterr().out
+  # another setting is a different run: not "complete"
+  other = reproduce.apply_sets(reproduce.get_config("quick"), ["eval.episodes=2"])
+  assert reproduce.completed_report(str(tmp_path), "quick", other) is None
+
+
+def _gone(pid):
+  try:
+    with open(f"/proc/{pid}/status") as f:
+      return "\nState:\tZ" in f.read()        # a zombie not yet reaped has exited
+  except FileNotFoundError:
+    return True
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_stage_process_dies_with_its_parent_killed_by_sigkill():
+  import time
+  script = ("import subprocess, sys, time; from experiments import reproduce; "
+            "p = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(120)'], "
+            "preexec_fn=reproduce.die_with_parent); print('child', p.pid, flush=True); time.sleep(120)")
+  parent = subprocess.Popen([sys.executable, "-c", script], cwd=REPO, stdout=subprocess.PIPE,
+                            text=True)
+  line = ""
+  while not line.startswith("child "):
+    line = parent.stdout.readline()
+  child = int(line.split()[1])
+  assert not _gone(child)
+  parent.kill()
+  parent.wait()
+  t0 = time.time()
+  while not _gone(child) and time.time() - t0 < 20:
+    time.sleep(0.2)
+  assert _gone(child)
+
+
+def test_stop_processes_terminates_what_still_runs():
+  p = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
+  q = subprocess.Popen([sys.executable, "-c", "pass"])
+  q.wait()
+  reproduce.stop_processes([p, q], grace_s=5)
+  assert p.returncode == -15 and q.returncode == 0
