@@ -23,7 +23,9 @@ def base_config(kind):
   c.video.num_frames = 10         # frames after the first one
   c.video.stride = 8              # A.1: 10x48x64, skipping every 8 frames
   c.video.lowres_stride = 8       # tsr only: stride of the coarse clip it is conditioned on
-  c.video.random_start = False    # clip starts at frame 0 (open-loop plans from x0)
+  c.video.random_start = 0.0      # fraction of clips starting mid-episode (0: all at frame 0,
+                                  # open-loop plans from x0; > 0 for closed-loop replanning)
+  c.video.start_stride = 4        # random starts are multiples of this (the plan frame stride)
 
   c.idm = ml_collections.ConfigDict()
   c.idm.frame_gap = 1             # the pair (x_t, x_{t+gap})

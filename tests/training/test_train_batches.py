@@ -78,3 +78,26 @@ def test_dataset_stored_at_a_frame_stride(tmp_path, helpers):
   assert _times(b["video"]) == [list(range(8, 81, 8))]
   with pytest.raises(ValueError, match="stores every 4-th frame"):
     inputs_lib.load_inputs(helpers.idm_cfg(), str(tmp_path), ep, stored_stride=4)
+
+
+def test_random_start_fraction_and_stride(helpers):
+  c = helpers.planner_cfg()
+  c.video.num_frames, c.video.stride = 10, 8
+  c.train.batch_size = 256
+  c.video.random_start, c.video.start_stride = 0.5, 4
+  idx = batches.step_indices(c, 3, 5, 80)
+  start = idx["start"]
+  assert (start % 4 == 0).all() and start.min() == 0 and start.max() <= 80 - 8
+  zero = np.mean(start == 0)  # half start at 0, plus 1/19 of the random ones
+  assert 0.4 < zero < 0.65, zero
+  assert len(set(start.tolist())) > 10
+  np.testing.assert_array_equal(batches.step_indices(c, 3, 5, 80)["start"], start)  # pure
+  # starts at multiples of 4 read only multiples of 4: the loader keeps every 4th frame
+  assert batches.frame_step(c, 80) == 4
+  # a clip starting at 72 runs past the episode end: its frames repeat the last one
+  b = batches.select(c, _data(), {"episode": np.array([0], np.int32), "start": np.array([72], np.int32)})
+  assert _times(b["video"]) == [[80] * 10]
+  assert b["first_frame"][:, 0, 0, 0].tolist() == [72]
+  c.video.random_start = 1.5
+  with pytest.raises(ValueError, match="random_start=1.5"):
+    batches.step_indices(c, 0, 5, 80)

@@ -51,31 +51,58 @@ def step_indices(config, step, num_episodes, episode_len):
   """{"episode": int32[B], "start": int32[B]} for `step`; pure in (seed, step).
 
   `episode_len` is T (frames per episode minus one). Planner/TSR clips start at
-  frame 0 (`video.random_start=False`, the paper's open-loop setting) or at a
-  uniform frame; IDM pairs start uniformly in [0, T - frame_gap].
+  frame 0 (`video.random_start=0`, the paper's open-loop setting) or, with
+  `video.random_start` a fraction p in (0, 1] (or True: 1), a fraction p of the clips start at a uniform multiple of `video.start_stride` in
+  [0, T - video.stride], so that a plan made from a mid-episode observation
+  (closed-loop replanning) is in distribution; frames past the episode end
+  repeat its last frame. IDM pairs start uniformly in [0, T - frame_gap].
   """
   b, seed = config.train.batch_size, config.seed
   episode = episode_indices(seed, step, b, num_episodes)
   rng = np.random.default_rng([seed, step, 1])
+  p = random_start_fraction(config)
   if config.kind == "idm":
     start = rng.integers(0, episode_len - config.idm.frame_gap + 1, size=b)
-  elif config.video.random_start:
-    start = rng.integers(0, max(episode_len - clip_span(config), 0) + 1, size=b)
+  elif p > 0:
+    g = start_stride(config)
+    start = g * rng.integers(0, max(episode_len - config.video.stride, 0) // g + 1, size=b)
+    start = np.where(rng.random(b) < p, start, 0)
   else:
     start = np.zeros(b, np.int64)
   return {"episode": episode.astype(np.int32), "start": start.astype(np.int32)}
 
 
+def random_start_fraction(config):
+  """The fraction of planner/TSR clips with a random start (`video.random_start`: bool or p)."""
+  p = config.video.get("random_start", False)
+  p = float(p) if not isinstance(p, bool) else (1.0 if p else 0.0)
+  if not 0.0 <= p <= 1.0:
+    raise ValueError(f"video.random_start={config.video.random_start!r}; expected a bool or a "
+                     "fraction in [0, 1]")
+  return p
+
+
+def start_stride(config):
+  """Random clip starts are multiples of this many control steps (`video.start_stride`, 1 if unset)."""
+  g = int(config.video.get("start_stride", 1) or 1)
+  if g < 1:
+    raise ValueError(f"video.start_stride={g}; expected >= 1")
+  return g
+
+
 def frame_step(config, episode_len):
   """Every how many frames the stored episodes need to keep (memory: 8x less for the planner).
 
-  Clips that start at frame 0 only ever read multiples of the strides, so the
-  loader may keep every g-th frame, g = gcd(strides), when g divides T.
+  Clips that start at multiples of the start stride only ever read multiples of
+  g = gcd(strides, start stride), so the loader may keep every g-th frame when g
+  divides T.
   """
-  if config.kind == "idm" or config.video.random_start:
+  if config.kind == "idm":
     return 1
   v = config.video
   g = math.gcd(v.stride, v.lowres_stride) if config.kind == "tsr" else v.stride
+  if random_start_fraction(config) > 0:
+    g = math.gcd(g, start_stride(config))
   return g if episode_len % g == 0 else 1
 
 
