@@ -99,6 +99,8 @@ def load_model(workdir: str, frame_shape=(48, 64, 3), step: Optional[int] = None
     return LoadedModel(config, module, params, tokenizer, -1)
   manager = checkpoint.make_manager(workdir, config)
   state, _, _ = checkpoint.restore(manager, shapes, shardings, step)
+  from unipi_jax.training.restore import check_finite
+  check_finite(state.ema_params, f"{workdir} step {int(state.step)}")   # NaN: an error, not 0%
   return LoadedModel(config, module, state.ema_params, tokenizer, int(state.step))
 
 

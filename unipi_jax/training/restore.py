@@ -35,6 +35,23 @@ def write_meta(workdir, inputs):
   return meta
 
 
+class NonFiniteParamsError(ValueError):
+  """Restored parameters hold NaN or Inf (a diverged run): nothing evaluated with them is valid."""
+
+
+def check_finite(params, where):
+  """Raises NonFiniteParamsError naming the first parameters holding NaN/Inf; returns `params`."""
+  leaves = jax.tree_util.tree_flatten_with_path(params)[0]
+  ok = jax.device_get([jax.numpy.all(jax.numpy.isfinite(x)) for _, x in leaves])
+  bad = [jax.tree_util.keystr(path) for (path, _), good in zip(leaves, ok) if not good]
+  if bad:
+    raise NonFiniteParamsError(
+        f"{where}: {len(bad)} of {len(leaves)} parameter arrays hold NaN/Inf (first: "
+        f"{', '.join(bad[:3])}); the run diverged or its checkpoint is damaged, so results "
+        "from it would be meaningless")
+  return params
+
+
 def _zero_inputs(meta, tokenizer):
   """Inputs of one all-zero episode with the recorded shapes (enough to build the state)."""
   t, shape = meta["episode_len"], tuple(meta["frame_shape"])
@@ -46,6 +63,26 @@ def _zero_inputs(meta, tokenizer):
     train[k] = np.zeros([1] + s, dtype)
   return Inputs(train=train, holdout=train, instructions=[""], tokenizer=tokenizer,
                 num_episodes=1, episode_len=t, frame_shape=shape)
+
+
+def check_instructions(tokenizer, instructions, max_len):
+  """ValueError naming an instruction with a word outside the vocabulary or more than `max_len` tokens.
+
+  The tokenizer itself maps unknown words to `unk` and truncates (what
+  training wants for its own sentences); a caller asking a trained model to
+  follow an instruction must not get a silently different one.
+  """
+  lengths = tokenizer.lengths(instructions)
+  for text, n in zip(instructions, lengths):
+    ids, _ = tokenizer.encode([text], int(n))
+    if tokenizer.unk_id in ids[0]:
+      unknown = [w for w in str(text).split()
+                 if tokenizer.unk_id in tokenizer.encode([w], len(w) + 2)[0][0]]
+      raise ValueError(f"instruction {text!r}: word(s) {unknown or '?'} are not in the run's "
+                       f"vocabulary ({tokenizer.vocab_size} pieces); it would be read as <unk>")
+    if n > max_len:
+      raise ValueError(f"instruction {text!r} is {int(n)} tokens (with EOS); the run's "
+                       f"text.max_len={max_len} would truncate it")
 
 
 @dataclasses.dataclass
@@ -76,7 +113,9 @@ class Trained:
     if self.config.text.encoder != "learned":
       raise ValueError("this run used a frozen T5 encoder: pass cond['text'] embeddings "
                        "(unipi_jax.text.load_t5_encoder) and cond['text_mask'] instead")
-    ids, mask = self.tokenizer.encode(list(instructions), self.config.text.max_len)
+    instructions = list(instructions)
+    check_instructions(self.tokenizer, instructions, self.config.text.max_len)
+    ids, mask = self.tokenizer.encode(instructions, self.config.text.max_len)
     return {"text_ids": ids, "text_mask": mask}
 
   def predict_actions(self, frames):
@@ -102,6 +141,7 @@ def load_trained(workdir, *, step=None, ema=True, model=None):
   shardings = jax.tree.map(lambda _: sharding.replicated(mesh), abstract)
   manager = checkpoint.make_manager(workdir, config)
   state, _, _ = checkpoint.restore(manager, abstract, shardings, step)
-  params = state.ema_params if ema else state.params
+  params = check_finite(state.ema_params if ema else state.params,
+                        f"{workdir} step {int(state.step)}")
   return Trained(config=config, model=model, params=params, tokenizer=tokenizer,
                  step=int(state.step))
