@@ -63,3 +63,41 @@ def test_overfits_tiny_batch():
   final = float(loss_fn(params))
   assert float(losses[0]) > 0.2      # uniform targets in [-1, 1]: variance 1/3
   assert final < 0.01 * float(losses[0])
+
+
+@pytest.mark.parametrize("head", configs.IDM_HEADS)
+def test_heads_output_shapes(head):
+  cfg = configs.get_idm_config("tiny", head=head, action_dim=4, keypoints=5, downsample=2,
+                               flatten_features=3)
+  model = idm.InverseDynamics(cfg)
+  params = make_random_params(model, jnp.zeros((1, 2, 12, 16, 3)))
+  out = model.apply({"params": params}, jnp.zeros((3, 2, 12, 16, 3)))
+  assert out.shape == (3, 4)
+  mlp_in = params["mlp_hidden"]["kernel"].shape[0]
+  # spatial softmax: 2 coordinates per keypoint + the 16 mean-pooled features;
+  # flatten: 2 stride-2 convs, 12x16 -> 3x4, 3 channels
+  assert mlp_in == {"mean_pool": 16, "spatial_softmax": 2 * 5 + 16, "flatten": 3 * 4 * 3}[head]
+
+
+def test_spatial_softmax_keypoint_follows_a_bright_pixel():
+  """A keypoint's expected coordinates are those of the pixel its logits single out."""
+  cfg = configs.get_idm_config("tiny", head="spatial_softmax", keypoints=1)
+  x = jnp.zeros((1, 5, 7, 16)).at[0, 1, 5, :].set(40.0)     # one hot pixel at (y=1, x=5)
+  params = {"keypoint_logits": {"kernel": jnp.ones((1, 1, 16, 1)), "bias": jnp.zeros(1)}}
+  feats = nn_apply_head(cfg, params, x)
+  np.testing.assert_allclose(feats[0, :2], [-1 + 2 * 1 / 4, -1 + 2 * 5 / 6], atol=1e-4)
+
+
+def nn_apply_head(cfg, params, x):
+  import flax.linen as nn
+
+  class Head(nn.Module):
+    @nn.compact
+    def __call__(self, x):
+      return idm._head(cfg, x)
+  return Head().apply({"params": params}, x)
+
+
+def test_unknown_head_raises():
+  with pytest.raises(ValueError, match="head='avg'"):
+    configs.get_idm_config("tiny", head="avg")

@@ -18,6 +18,7 @@ FRAME_CONDITIONS = ("none", "first_only", "tiled")
 LOWRES_UPSAMPLE = ("repeat", "linear")
 DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16, "float16": jnp.float16}
 ATTENTION_IMPLS = (None, "xla", "cudnn")
+IDM_HEADS = ("mean_pool", "spatial_softmax", "flatten")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -118,6 +119,16 @@ class IDMConfig:
       mean-pooled features can still tell where the arm is.
     num_groups: GroupNorm groups in the residual layers.
     dtype: compute dtype name; params are float32.
+    head: how the feature map becomes a vector before the MLP (one of IDM_HEADS):
+      "mean_pool" (A.2: mean over all pixels, position is lost),
+      "spatial_softmax" (Levine et al. 2016: `keypoints` 1x1-conv channels, each
+      a softmax over the pixels, give their expected (y, x) image coordinates;
+      the mean-pooled features are appended), or
+      "flatten" (`downsample` stride-2 3x3 convolutions to `flatten_features`
+      channels, then the whole map flattened).
+    keypoints: spatial-softmax keypoints.
+    downsample: stride-2 convolutions of the "flatten" head.
+    flatten_features: channels of the "flatten" head's last map.
   """
   in_channels: int = 3
   features: int = 128
@@ -127,9 +138,17 @@ class IDMConfig:
   coord_channels: bool = True
   num_groups: int = 8
   dtype: str = "float32"
+  head: str = "mean_pool"
+  keypoints: int = 32
+  downsample: int = 3
+  flatten_features: int = 32
 
   def __post_init__(self):
     _check(self.dtype in DTYPES, f"dtype={self.dtype!r}, expected one of {tuple(DTYPES)}")
+    _check(self.head in IDM_HEADS, f"head={self.head!r}, expected one of {IDM_HEADS}")
+    for name in ("keypoints", "flatten_features", "action_dim"):
+      _check(getattr(self, name) >= 1, f"{name}={getattr(self, name)!r}, expected >= 1")
+    _check(self.downsample >= 0, f"downsample={self.downsample!r}, expected >= 0")
     _check(self.features % self.num_groups == 0,
            f"features={self.features} not divisible by num_groups={self.num_groups}")
 

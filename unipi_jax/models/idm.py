@@ -14,9 +14,13 @@ documented in `IDMConfig`: normalised (y, x) coordinate channels on the input
 (mean-pooling discards position, which the joint angles depend on) and
 GroupNorm inside the residual layers.
 
-Contact (output index 6) is a regression value trained with MSE against the
-0/1 suction command, as in the paper; it is executed as-is since the
-environment switches suction on when the value is > 0.5 (`contact_on`).
+The output size and meaning depend on the run's action space
+(`planning.actions`): "joints_raw" is the paper's raw 7-D action (contact
+regressed with MSE, on when > 0.5, `contact_on`); "joints" and "tip" output a
+normalised joint / tool-tip target and a suction logit (`ActionSpace.decode`).
+
+Heads (`IDMConfig.head`): "mean_pool" is A.2's; "spatial_softmax" and
+"flatten" keep where things are in the image (see `IDMConfig`).
 """
 import flax.linen as nn
 import jax
@@ -49,10 +53,33 @@ class InverseDynamics(nn.Module):
       y = nn.Conv(cfg.features, (3, 3), padding="SAME", dtype=dt, name=f"res{i}")(
           jax.nn.silu(y).astype(dt))
       x = x + y
-    x = jnp.mean(x.astype(jnp.float32), axis=(1, 2))
+    x = _head(cfg, x)
     x = jax.nn.silu(nn.Dense(cfg.mlp_hidden, name="mlp_hidden")(x))
     out = nn.Dense(cfg.action_dim, name="mlp_out")(x)
     return out.reshape(*lead, cfg.action_dim)
+
+
+def _head(cfg: IDMConfig, x):
+  """Feature map [N, H, W, F] -> float32[N, D] (see `IDMConfig.head`)."""
+  pooled = jnp.mean(x.astype(jnp.float32), axis=(1, 2))
+  if cfg.head == "mean_pool":
+    return pooled
+  if cfg.head == "spatial_softmax":
+    n, h, w, _ = x.shape
+    logits = nn.Conv(cfg.keypoints, (1, 1), dtype=jnp.float32, name="keypoint_logits")(
+        jax.nn.silu(x.astype(jnp.float32)))
+    attn = jax.nn.softmax(logits.reshape(n, h * w, cfg.keypoints), axis=1)   # [N, HW, K]
+    grid = _coords(1, h, w, jnp.float32).reshape(h * w, 2)                   # (y, x) in [-1, 1]
+    points = jnp.einsum("npk,pc->nkc", attn, grid).reshape(n, 2 * cfg.keypoints)
+    return jnp.concatenate([points, pooled], axis=-1)
+  dt = cfg.compute_dtype
+  for i in range(cfg.downsample):
+    ch = cfg.flatten_features if i == cfg.downsample - 1 else cfg.features
+    x = nn.Conv(ch, (3, 3), strides=(2, 2), padding="SAME", dtype=dt, name=f"down{i}")(
+        jax.nn.silu(x).astype(dt))
+  if not cfg.downsample:
+    x = nn.Conv(cfg.flatten_features, (1, 1), dtype=dt, name="down_proj")(x.astype(dt))
+  return x.astype(jnp.float32).reshape(x.shape[0], -1)
 
 
 def _coords(n, h, w, dtype):

@@ -16,6 +16,13 @@ control steps between them, either
     does the interpolation).
 Suction is on when the predicted value exceeds 0.5 (paper A.3).
 
+Action spaces (`planning.actions`). A joint-space action is the 6-joint target
++ suction above. A tool-tip action (`action_space="tip"`) is (x, y, z, suction):
+the executor first solves IK for the tip position with the tool pointing straight
+down at the demos' yaw (`oracle.TOOL_YAW`), warm-started from the previous joint
+target (at the first action: the current arm joints), then applies the
+interpolate/hold logic to that joint target.
+
 Open-loop (the paper's default) executes all H actions of one plan;
 closed-loop replans from the current observation every `replan_every` actions
 (model-predictive control). Both are pure and scan over the episode.
@@ -27,6 +34,8 @@ from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
+
+from unipi_jax.planning import actions as actions_lib
 
 ACTION_MODES = ("interpolate", "hold")
 
@@ -40,13 +49,25 @@ class ExecutionConfig:
     action_mode: "interpolate" or "hold" (see module docstring).
     replan_every: actions executed before replanning; >= horizon is open-loop.
     suction_threshold: suction channel value above which suction is on.
+    action_space: the plan-level action space (`planning.actions.SPACES`); set
+      from the inverse dynamics run that produces the actions.
+    ik_iterations: IK iterations per tool-tip action ("tip" space only).
   """
   frame_stride: int = 4
   action_mode: str = "interpolate"
   replan_every: int = 10**9
   suction_threshold: float = 0.5
+  action_space: str = actions_lib.LEGACY_SPACE
+  ik_iterations: int = 30
+
+  @property
+  def space(self) -> actions_lib.ActionSpace:
+    return actions_lib.get_space(self.action_space)
 
   def validate(self) -> "ExecutionConfig":
+    actions_lib.get_space(self.action_space)
+    if int(self.ik_iterations) < 1:
+      raise ValueError(f"ik_iterations={self.ik_iterations!r}; expected >= 1")
     if self.action_mode not in ACTION_MODES:
       raise ValueError(f"action_mode={self.action_mode!r}; expected one of {ACTION_MODES}")
     if int(self.frame_stride) < 1:
@@ -67,16 +88,47 @@ def frame_pairs(first_frame: jax.Array, video: jax.Array) -> tuple[jax.Array, ja
 
 def infer_actions(idm_apply: Callable, idm_params: Any, first_frame: jax.Array,
                   video: jax.Array) -> jax.Array:
-  """Inverse dynamics over consecutive pairs: returns float[B, T, 7].
+  """Inverse dynamics over consecutive pairs: returns float[B, T, dim].
 
-  `idm_apply(params, prev [N,H,W,C], next [N,H,W,C]) -> float[N, 7]`, frames in
-  [-1, 1]; all B*T pairs go through one batched call.
+  `idm_apply(params, prev [N,H,W,C], next [N,H,W,C]) -> float[N, dim]`, frames in
+  [-1, 1], returning decoded plan-level actions (`actions.ActionSpace.decode`);
+  all B*T pairs go through one batched call.
   """
   prev, nxt = frame_pairs(first_frame, video)
   b, t = video.shape[:2]
   flat = lambda x: x.reshape((b * t,) + x.shape[2:])
   actions = idm_apply(idm_params, flat(prev), flat(nxt))
   return actions.reshape((b, t) + actions.shape[1:])
+
+
+def joint_targets(prev_target: jax.Array, action: jax.Array, cfg: ExecutionConfig) -> jax.Array:
+  """A plan-level action float[..., dim] -> its joint-space action float[..., 7].
+
+  Joint spaces: the action itself. "tip": IK of the tip position with the tool
+  top-down at `oracle.TOOL_YAW`, warm-started from prev_target float[..., 6].
+  """
+  space = cfg.space
+  if action.shape[-1] != space.dim:
+    raise ValueError(f"action shape {action.shape}; expected [..., {space.dim}] for the "
+                     f"{space.name!r} action space")
+  if not space.is_tip:
+    return action
+  from unipi_jax.envs import oracle, robot
+  rot = robot.top_down_rot(jnp.float32(oracle.TOOL_YAW))
+  solve = lambda tip, q0: robot.ik(tip, rot, q0, iterations=int(cfg.ik_iterations))
+  lead = action.shape[:-1]
+  q = jax.vmap(solve)(action[..., :3].reshape(-1, 3).astype(jnp.float32),
+                      jnp.broadcast_to(prev_target, lead + (6,)).reshape(-1, 6))
+  return jnp.concatenate([q.reshape(lead + (6,)).astype(action.dtype), action[..., 3:4]], axis=-1)
+
+
+def to_env_controls(prev_target: jax.Array, action: jax.Array, cfg: ExecutionConfig):
+  """One plan-level action (any space) -> (controls float[S, ..., 7], joint target float[..., 6]).
+
+  The joint target is what the next action warm-starts / interpolates from.
+  """
+  joint_action = joint_targets(prev_target, action, cfg)
+  return control_targets(prev_target, joint_action, cfg), joint_action[..., :6]
 
 
 def control_targets(prev_target: jax.Array, action: jax.Array, cfg: ExecutionConfig) -> jax.Array:
@@ -99,13 +151,13 @@ def control_targets(prev_target: jax.Array, action: jax.Array, cfg: ExecutionCon
 
 def execute_actions(step_fn: Callable, state: Any, prev_target: jax.Array, actions: jax.Array,
                     cfg: ExecutionConfig, observe: Callable):
-  """Runs plan-level actions float[B, K, 7] in the batched env.
+  """Runs plan-level actions float[B, K, dim] (dim: 7 joint space, 4 tip space) in the batched env.
 
   Args:
     step_fn: batched `(state, action [B,7]) -> state`.
     state: batched env state.
     prev_target: float[B, 6], the joint target in force before the first action.
-    actions: float[B, K, 7] plan-level actions.
+    actions: float[B, K, dim] plan-level actions in `cfg.action_space`.
     cfg: execution settings.
     observe: `state -> obs` called after each plan-level action (e.g. a batched
       render), returning a pytree with batch-leading leaves.
@@ -116,15 +168,15 @@ def execute_actions(step_fn: Callable, state: Any, prev_target: jax.Array, actio
   """
   def one_action(carry, action):
     st, prev = carry
-    controls = control_targets(prev, action, cfg)            # [S, B, 7]
+    controls, target = to_env_controls(prev, action, cfg)    # [S, B, 7], [B, 6]
     st = jax.lax.fori_loop(0, controls.shape[0], lambda i, s_: step_fn(s_, controls[i]), st)
-    return (st, action[..., :6]), (observe(st), controls)
+    return (st, target), (observe(st), controls)
 
   (state, prev_target), (obs, controls) = jax.lax.scan(
       one_action, (state, prev_target), jnp.swapaxes(actions, 0, 1))
   obs = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), obs)
   b = actions.shape[0]
-  controls = jnp.moveaxis(controls, 2, 0).reshape(b, -1, actions.shape[-1])
+  controls = jnp.moveaxis(controls, 2, 0).reshape(b, -1, controls.shape[-1])
   return state, prev_target, obs, controls
 
 
@@ -146,7 +198,7 @@ class EpisodeFns:
     observe: batched `state -> float[B,H,W,C]` in [-1, 1] (the camera image).
     arm_joints: batched `state -> float[B,6]` current arm joint angles.
     plan: `(first_frame [B,H,W,C], rng) -> video [B,T,H,W,C]`.
-    actions: `(first_frame, video) -> float[B,T,7]` (e.g. `infer_actions`).
+    actions: `(first_frame, video) -> float[B,T,dim]` (e.g. `infer_actions`).
   """
   step: Callable
   observe: Callable
@@ -168,7 +220,7 @@ def run_policy(fns: EpisodeFns, state: Any, rng: jax.Array, *, num_actions: int,
       "frames": float[B, num_actions + 1, H, W, C] observations at plan-frame times
                 (index 0 = x0),
       "plans": float[B, num_plans, T, H, W, C] every plan made,
-      "plan_actions": float[B, num_plans, T, 7] IDM outputs of every plan,
+      "plan_actions": float[B, num_plans, T, dim] decoded IDM outputs of every plan,
       "controls": float[B, num_actions * frame_stride, 7] control actions sent).
   """
   cfg = cfg.validate()

@@ -47,7 +47,9 @@ def build_model(config, inputs):
   if config.kind == "idm":
     from unipi_jax.models.configs import get_idm_config
     from unipi_jax.models.idm import InverseDynamics
+    from unipi_jax.planning.actions import space_of_config
     overrides = {k: v for k, v in dict(config.model.overrides).items() if v is not None}
+    overrides.setdefault("action_dim", space_of_config(config).dim)
     return InverseDynamics(get_idm_config(config.model.name, **overrides))
   vocab = inputs.tokenizer.vocab_size if inputs.tokenizer is not None else 0
   from unipi_jax.models.unet3d import UNet3D
