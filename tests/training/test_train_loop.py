@@ -65,3 +65,15 @@ def test_cudnn_attention_off_gpu_is_a_clear_error(helpers):
     networks.unet_config(c)
   c.model.overrides.attention_impl = None
   assert networks.unet_config(c).attention_impl is None
+
+
+def test_deadline_stops_at_a_checkpoint_and_the_rerun_finishes(tmp_path, helpers):
+  data = helpers.episodes()
+  stopped = train_and_evaluate(_cfg(helpers, 4), str(tmp_path / "run"), model=_model(helpers),
+                               episodes=data, deadline=0.0)  # already past: stop after 1 step
+  assert int(stopped.step) == 1
+  manager = checkpoint.make_manager(str(tmp_path / "run"), _cfg(helpers, 4))
+  assert manager.latest_step() == 1
+  done = train_and_evaluate(_cfg(helpers, 4), str(tmp_path / "run"), model=_model(helpers),
+                            episodes=data)
+  assert int(done.step) == 4

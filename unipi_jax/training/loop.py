@@ -224,7 +224,8 @@ def _start(config, workdir, overwrite, model, episodes):
   return run, data_id
 
 
-def train_and_evaluate(config, workdir, *, overwrite=False, model=None, episodes=None):
+def train_and_evaluate(config, workdir, *, overwrite=False, model=None, episodes=None,
+                       deadline=None):
   """Trains `config.kind` in `workdir` up to `config.train.num_steps`; returns the final state.
 
   Resumes from the newest checkpoint that restores when the workdir holds the
@@ -232,13 +233,15 @@ def train_and_evaluate(config, workdir, *, overwrite=False, model=None, episodes
   `overwrite` (the old run is deleted only after the new one's inputs
   loaded). Holds `workdir`/.lock while it runs (locks.LockHeldError for a
   second writer). Raises NonFiniteError (naming the step) if the loss or
-  gradient norm becomes NaN/Inf.
+  gradient norm becomes NaN/Inf. With `deadline` (a `time.time()` value), stops
+  at the first step past it, after saving a checkpoint there (the returned
+  state's step is then below `train.num_steps`; rerunning continues).
   """
   with locks.DirLock(workdir, "training workdir"):
-    return _train(config, workdir, overwrite, model, episodes)
+    return _train(config, workdir, overwrite, model, episodes, deadline)
 
 
-def _train(config, workdir, overwrite, model, episodes):
+def _train(config, workdir, overwrite, model, episodes, deadline=None):
   run, data_id = _start(config, workdir, overwrite, model, episodes)
   manager = checkpoint.make_manager(workdir, config)
   state, _, manager = initial_state(run, manager, data_id)
@@ -264,8 +267,13 @@ def _train(config, workdir, overwrite, model, episodes):
         means.update(steps_per_s=n / dt, examples_per_s=n * tc.batch_size / dt)
         writer.write(done, means)
         bar.set_postfix(loss=f"{means['loss']:.4g}")
-      if save:
+      late = deadline is not None and time.time() >= deadline and done < tc.num_steps
+      if save or late:
         checkpoint.save(manager, state, config, data_position(config, done, run.inputs, data_id))
+      if late:  # a time budget ran out: stop at a checkpoint; rerunning resumes from it
+        print(f"[train] {config.kind}: stopped at step {done} of {tc.num_steps} (time budget)",
+              flush=True)
+        break
       if tc.sample_every > 0 and done % tc.sample_every == 0:
         t_eval = time.perf_counter()
         evaluator(state, done, writer)
