@@ -49,6 +49,8 @@ def _common(c):
   # one compiles while another trains; the data stage also runs in a child process);
   # off, every stage runs one after another in this process
   c.parallel_train = False
+  # with --time_budget: seconds kept for the evaluation and report after training stops
+  c.eval_reserve_s = 120.0
   c.eval = ml_collections.ConfigDict(dict(
       # guidance weight per stage (coarse planner, temporal SR); the null condition
       # drops the text only
@@ -201,12 +203,16 @@ def stage_data(c, workdir):
 TRAIN_STAGES = ("planner", "tsr", "idm")
 
 
-def stage_train(c, workdir, kind):
+def stage_train(c, workdir, kind, deadline=None):
+  """Trains `kind`; with `deadline` (time.time()) it may stop early at a checkpoint."""
   from unipi_jax.training.loop import train_and_evaluate
   config = training_config(kind, c.variant, c[kind], os.path.join(workdir, runner.DATA),
                            c.frame_stride)
-  state = train_and_evaluate(config, os.path.join(workdir, kind))
-  return _record(workdir, kind, {"dir": os.path.join(workdir, kind), "steps": int(state.step)})
+  state = train_and_evaluate(config, os.path.join(workdir, kind), deadline=deadline)
+  steps = int(state.step)
+  return _record(workdir, kind, {"dir": os.path.join(workdir, kind), "steps": steps,
+                                 "num_steps": int(config.train.num_steps),
+                                 "complete": steps >= int(config.train.num_steps)})
 
 
 def die_with_parent():
@@ -261,7 +267,7 @@ def _wait_stages(workdir, running, failed, optional):
     time.sleep(0.5)
 
 
-def run_stage_processes(workdir, name, sets, kinds, optional=()):
+def run_stage_processes(workdir, name, sets, kinds, optional=(), deadline=None):
   """Runs `--stage KIND` for every kind in its own process, all at once; waits for all.
 
   Each child logs to DIR/KIND.log, allocates accelerator memory on demand
@@ -289,6 +295,7 @@ def run_stage_processes(workdir, name, sets, kinds, optional=()):
     if kind == "data" and c.data.xla_flags:
       env["XLA_FLAGS"] = " ".join(f for f in (base.get("XLA_FLAGS", ""), c.data.xla_flags) if f)
     cmd = [sys.executable, "-m", "experiments.reproduce", "--workdir", workdir, "--config", name,
+           *(["--deadline", repr(deadline)] if deadline else []),
            "--stage", kind] + [f"--set={item}" for item in sets]
     log = open(os.path.join(workdir, f"{kind}.log"), "w")
     procs[kind] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
@@ -410,8 +417,16 @@ def completed_report(workdir, name, c):
   return os.path.join(workdir, REPORT_MD) if same else None
 
 
-def run(workdir, name="quick", sets=()):
-  """Runs every stage into `workdir`; returns the report path."""
+def run(workdir, name="quick", sets=(), time_budget=0.0):
+  """Runs every stage into `workdir`; returns the report path (None when paused).
+
+  With `time_budget` (seconds, > 0), training stops at a checkpoint once the
+  command has run for `time_budget - c.eval_reserve_s` seconds; the command
+  then skips the evaluation and returns None, and rerunning it continues.
+  """
+  if time_budget < 0:
+    raise ValueError(f"--time_budget={time_budget}; expected seconds >= 0")
+  t_start = time.time()
   c = apply_sets(get_config(name), sets)
   if c.data.xla_flags and not c.parallel_train:
     raise ValueError(f"data.xla_flags={c.data.xla_flags!r} needs parallel_train=true (only then "
@@ -423,6 +438,7 @@ def run(workdir, name="quick", sets=()):
           f"(delete {REPORT_JSON} to evaluate and report again)", flush=True)
     return done
   os.makedirs(workdir, exist_ok=True)
+  deadline = t_start + time_budget - c.eval_reserve_s if time_budget > 0 else None
   stages, seconds, t_all = {}, {}, time.perf_counter()
   plan = ["data"] + (["train"] if c.parallel_train else list(TRAIN_STAGES)) + ["eval"]
   for stage in plan:
@@ -440,11 +456,17 @@ def run(workdir, name="quick", sets=()):
       # the evaluation compiles beside the training when eval.precompile is on
       extra = ("eval_compile",) if c.eval.precompile else ()
       stages.update(run_stage_processes(workdir, name, sets, TRAIN_STAGES + extra,
-                                        optional=extra))
+                                        optional=extra, deadline=deadline))
     else:
-      stages[stage] = stage_train(c, workdir, stage)
+      stages[stage] = stage_train(c, workdir, stage, deadline)
     seconds[stage] = time.perf_counter() - t0
     print(f"[reproduce] {stage} done in {seconds[stage]:.0f} s", flush=True)
+    paused = [k for k in TRAIN_STAGES if k in stages and not stages[k].get("complete", True)]
+    if paused and (stage == "train" or stage == TRAIN_STAGES[-1]):
+      steps = ", ".join(f"{k} {stages[k]['steps']}/{stages[k]['num_steps']}" for k in paused)
+      print(f"[reproduce] time budget reached: training paused at {steps}; rerun the same "
+            "command to continue", flush=True)
+      return None
   seconds["total"] = time.perf_counter() - t_all
   path = write_report(workdir, c, name, stages, seconds, results)
   print(results["markdown_table"])
@@ -462,6 +484,10 @@ def main(argv=None):
   p.add_argument("--stage", default=None, choices=("data",) + TRAIN_STAGES + ("eval_compile",),
                  help="run only this stage (training stages need DIR/data; eval_compile waits for "
                       "the training runs to start) and exit")
+  p.add_argument("--time_budget", type=float, default=0.0, metavar="SECONDS",
+                 help="stop training at a checkpoint in time to finish within SECONDS (minus "
+                      "eval_reserve_s for the evaluation); rerun the same command to continue")
+  p.add_argument("--deadline", type=float, default=None, help=argparse.SUPPRESS)
   p.add_argument("--no_compile_cache", action="store_true",
                  help="do not keep XLA compilations in DIR/.jax_cache (reused when resuming)")
   a = p.parse_args(sys.argv[1:] if argv is None else argv)
@@ -478,8 +504,8 @@ def main(argv=None):
       return stage_data(c, a.workdir)
     if a.stage == "eval_compile":
       return stage_eval_compile(c, a.workdir)
-    return stage_train(c, a.workdir, a.stage)
-  return run(a.workdir, a.config, a.set)
+    return stage_train(c, a.workdir, a.stage, a.deadline)
+  return run(a.workdir, a.config, a.set, a.time_budget)
 
 
 if __name__ == "__main__":
