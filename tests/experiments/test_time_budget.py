@@ -1,0 +1,50 @@
+"""The main job's time budget: training stops at the deadline, the evaluation is skipped, and the
+rerun continues (stage functions replaced by fakes that record what they were asked)."""
+import time
+
+import pytest
+
+from experiments import reproduce
+
+
+@pytest.fixture
+def fake_stages(monkeypatch):
+  calls = {"train": [], "eval": 0}
+  steps = {"planner": 0, "tsr": 0, "idm": 0}
+
+  def stage_data(c, workdir):
+    return reproduce._record(workdir, "data", {"dir": workdir, "episodes": 1,
+                                               "oracle_success_rate": 1.0})
+
+  def stage_train(c, workdir, kind, deadline=None):
+    calls["train"].append((kind, deadline))
+    total = int(c[kind]["train"]["num_steps"])
+    # with a deadline each command gets through 5 updates; without one, all of them
+    steps[kind] = min(total, steps[kind] + 5) if deadline else total
+    return reproduce._record(workdir, kind, {"dir": workdir, "steps": steps[kind], "num_steps": total,
+                                             "complete": steps[kind] >= total})
+
+  def stage_eval(c, workdir):
+    calls["eval"] += 1
+    raise RuntimeError("stop here: the evaluation was reached")
+
+  monkeypatch.setattr(reproduce, "stage_data", stage_data)
+  monkeypatch.setattr(reproduce, "stage_train", stage_train)
+  monkeypatch.setattr(reproduce, "stage_eval", stage_eval)
+  return calls
+
+
+def test_budget_pauses_training_and_the_rerun_continues(tmp_path, fake_stages):
+  sets = ["planner.train.num_steps=10", "tsr.train.num_steps=5", "idm.train.num_steps=5"]
+  t0 = time.time()
+  assert reproduce.run(str(tmp_path), "quick", sets, time_budget=600.0) is None
+  kinds = [k for k, _ in fake_stages["train"]]
+  assert kinds == ["planner", "tsr", "idm"] and fake_stages["eval"] == 0
+  c = reproduce.get_config("quick")
+  deadline = fake_stages["train"][0][1]
+  assert t0 + 600.0 - c.eval_reserve_s <= deadline <= time.time() + 600.0 - c.eval_reserve_s
+  with pytest.raises(RuntimeError, match="evaluation was reached"):  # planner finishes now
+    reproduce.run(str(tmp_path), "quick", sets, time_budget=600.0)
+  assert fake_stages["eval"] == 1
+  with pytest.raises(ValueError, match="time_budget=-1"):
+    reproduce.run(str(tmp_path), "quick", sets, time_budget=-1)
