@@ -49,6 +49,12 @@ class EnvConfig(scene_lib.SceneConfig):
     placement_attempts: candidate positions tried per object when sampling a layout.
     height: rendered image height (pixels).
     width: rendered image width (pixels).
+    supersample: rays per pixel along each axis of the renderer (anti-aliasing; see
+      `render.RenderConfig.supersample`); 1 is one ray through each pixel centre.
+    min_block_px: size floor checked by `validate` (host-side, before any compile): a resting
+      block anywhere in the workspace must project at least this many pixels across, and its
+      square in area, at 48 rows; the floor scales with height / 48 at other heights (see
+      `pixel_stats.check_block_floor`). 0 skips the check.
     matmul_precision: precision of the float32 matmuls in reset/step and the oracle
       ("float32", or "default" for JAX's platform default, TF32 on recent GPUs,
       "tensorfloat32", "bfloat16"); see `unipi_jax.envs.precision`.
@@ -60,6 +66,8 @@ class EnvConfig(scene_lib.SceneConfig):
   placement_attempts: int = 32
   height: int = 48
   width: int = 64
+  supersample: int = 1
+  min_block_px: float = 4.0
   matmul_precision: str = "float32"
 
   def validate(self):
@@ -67,7 +75,7 @@ class EnvConfig(scene_lib.SceneConfig):
     if self.matmul_precision not in MATMUL_PRECISIONS:
       raise ValueError(f"{type(self).__name__}.matmul_precision={self.matmul_precision!r}: "
                        f"expected one of {MATMUL_PRECISIONS}")
-    for name in ("substeps", "placement_attempts", "height", "width"):
+    for name in ("substeps", "placement_attempts", "height", "width", "supersample"):
       v = getattr(self, name)
       if not isinstance(v, (int, np.integer)) or v < 1:
         raise ValueError(f"{type(self).__name__}.{name}={v!r}: expected an int >= 1")
@@ -75,6 +83,10 @@ class EnvConfig(scene_lib.SceneConfig):
       v = getattr(self, name)
       if not isinstance(v, (int, float)) or v <= 0:
         raise ValueError(f"{type(self).__name__}.{name}={v!r}: expected a positive number")
+    if not isinstance(self.min_block_px, (int, float)) or self.min_block_px < 0:
+      raise ValueError(f"{type(self).__name__}.min_block_px={self.min_block_px!r}: expected a number >= 0")
+    from unipi_jax.envs import pixel_stats  # noqa: PLC0415 (numpy only)
+    pixel_stats.check_block_floor(self, self.height, self.width, self.min_block_px)
 
   @property
   def control_dt(self):
@@ -280,7 +292,8 @@ class Env:
     if self._render_cfg is None:
       from unipi_jax.envs import render as render_lib
       self._render_cfg = render_lib.RenderConfig(height=self.config.height,
-                                                 width=self.config.width, camera="front")
+                                                 width=self.config.width, camera="front",
+                                                 supersample=self.config.supersample)
     return self._render_cfg
 
   @property

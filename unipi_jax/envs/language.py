@@ -37,14 +37,14 @@ MAX_LEN = 64  # characters; instruction strings are stored as '<U64'
 
 # RGBA colours of the bowls and of blocks painted by them.
 COLOUR_RGBA = np.array([
-    [0.85, 0.12, 0.12, 1.0],  # red
+    [0.85, 0.10, 0.10, 1.0],  # red
     [0.15, 0.70, 0.20, 1.0],  # green
     [0.15, 0.30, 0.90, 1.0],  # blue
-    [0.95, 0.85, 0.10, 1.0],  # yellow
+    [0.92, 0.88, 0.05, 1.0],  # yellow
     [0.10, 0.85, 0.85, 1.0],  # cyan
-    [0.55, 0.20, 0.75, 1.0],  # purple
-    [0.98, 0.55, 0.10, 1.0],  # orange
-    [0.98, 0.55, 0.75, 1.0],  # pink
+    [0.45, 0.15, 0.75, 1.0],  # purple
+    [0.98, 0.42, 0.05, 1.0],  # orange
+    [0.98, 0.35, 0.70, 1.0],  # pink
 ], np.float32)
 WHITE_RGBA = np.array([0.95, 0.95, 0.95, 1.0], np.float32)
 

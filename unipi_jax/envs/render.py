@@ -67,6 +67,13 @@ class RenderConfig:
     static_geoms: precompute hits on world-fixed geoms for the fixed camera.
     max_group: geoms in visual groups above this are hidden (MuJoCo default 2).
     background: RGB in [0, 1] where no geom is hit.
+    supersample: k >= 1 rays per pixel along each axis (anti-aliasing). The image is traced at
+      k*height x k*width on the usual pixel-centre grid of that size, shaded in float, and
+      box-filtered (mean of each k x k block) before quantising to uint8. depth and seg are
+      the sub-sample at offset (k // 2, k // 2) of each block: for odd k the pixel centre
+      itself, so seg and depth equal those of supersample=1; for even k half a sub-sample
+      right of and below the centre. k=1 is one ray through each pixel centre (bit-identical
+      to the renderer without this option). Costs about k^2 times the rays.
   """
   height: int = 48
   width: int = 64
@@ -77,6 +84,7 @@ class RenderConfig:
   static_geoms: bool = True
   max_group: int = 2
   background: tuple = (0.0, 0.0, 0.0)
+  supersample: int = 1
 
 
 class RenderOutput(NamedTuple):
@@ -115,7 +123,7 @@ class Renderer:
     lights: ((directional, pos, dir, diffuse, cos_cutoff, exponent), ...).
     shadow_light: index into `lights` of the shadow light, -1 for none.
     eps: shadow-ray offset in metres.
-    static_depth: float32[len(static_ids), H, W] depth maps (inf = miss).
+    static_depth: float32[len(static_ids), k*H, k*W] depth maps (inf = miss; k = supersample).
   """
   cfg: RenderConfig = flax.struct.field(pytree_node=False)
   ngeom: int = flax.struct.field(pytree_node=False)
@@ -147,6 +155,8 @@ def _check_model(mj_model, cfg):
     raise ValueError(f"RenderConfig.unroll={cfg.unroll}; expected >= 1")
   if cfg.method not in METHODS:
     raise ValueError(f"RenderConfig.method={cfg.method!r}; expected one of {METHODS}")
+  if not isinstance(cfg.supersample, (int, np.integer)) or cfg.supersample < 1:
+    raise ValueError(f"RenderConfig.supersample={cfg.supersample!r}; expected an int >= 1")
   if cfg.height < 1 or cfg.width < 1:
     raise ValueError(f"RenderConfig height/width must be >= 1, got {cfg.height}x{cfg.width}")
   cam = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_CAMERA, cfg.camera)
@@ -218,7 +228,7 @@ def make_renderer(mj_model, cfg=RenderConfig()):
       cam_pos=_tup(data.cam_xpos[cam]), cam_mat=_tup(data.cam_xmat[cam]),
       ambient=_tup(amb), head_diffuse=_tup(hl.diffuse if hl.active else np.zeros(3)),
       lights=tuple(l[:6] for l in lights), shadow_light=shadow, eps=1e-3 * extent,
-      static_depth=jnp.zeros((0, cfg.height, cfg.width), jnp.float32))
+      static_depth=jnp.zeros((0,) + _trace_shape(cfg), jnp.float32))
   if static:
     with jax.ensure_compile_time_eval():  # make_renderer may be first called under jit
       r = _static_maps(r, data, static)
@@ -235,9 +245,14 @@ def _static_maps(r, data, static):
   return r.replace(static_depth=jax.device_get(jnp.stack(maps)))
 
 
+def _trace_shape(cfg):
+  """(rows, cols) of the traced sample grid: the image size times `supersample`."""
+  return cfg.height * cfg.supersample, cfg.width * cfg.supersample
+
+
 def _pixels(r):
-  """Camera-frame ray direction (x, y, -1) of each pixel centre: x [1, W], y [H, 1]."""
-  h, w = r.cfg.height, r.cfg.width
+  """Camera-frame ray direction (x, y, -1) of each sample centre: x [1, kW], y [kH, 1]."""
+  h, w = _trace_shape(r.cfg)
   x = ((jnp.arange(w, dtype=jnp.float32) + 0.5) * (2.0 / w) - 1.0) * (r.tan_half * r.aspect)
   y = (1.0 - (jnp.arange(h, dtype=jnp.float32) + 0.5) * (2.0 / h)) * r.tan_half
   return x[None, :], y[:, None]
@@ -456,7 +471,7 @@ def render(renderer, geom_xpos, geom_xmat, geom_rgba, cam_pos=None, cam_mat=None
   frames = _frames(r, geom_xpos, geom_xmat, cam_pos, cam_mat)
   alpha = geom_rgba[:, 3]
   x, y = _pixels(r)
-  key = _key(r, jnp.full((r.cfg.height, r.cfg.width), r.zfar, jnp.float32),
+  key = _key(r, jnp.full(_trace_shape(r.cfg), r.zfar, jnp.float32),
              (1 << _id_bits(r.ngeom)) - 1)
   for j, s in enumerate(r.static_ids):
     key = _closer(r, key, jnp.where(alpha[s] > 0, r.static_depth[j], rg.INF), s)
@@ -481,6 +496,11 @@ def _shade(r, frames, rgba, t, idx, x, y, cam_pos, cam_mat):
   p = (t * x, t * y, -t)
   lum = _lighting(r, frames, rgba[:, 3], n, p, cam_pos, cam_mat)
   rgb = [jnp.where(hit, jnp.take(rgba[:, k], gi) * lum[k], r.cfg.background[k]) for k in range(3)]
+  ss = r.cfg.supersample
+  if ss > 1:  # box filter of the clipped float colours, then the centre sub-sample for depth/seg
+    h, w = r.cfg.height, r.cfg.width
+    rgb = [jnp.clip(c, 0.0, 1.0).reshape(h, ss, w, ss).mean(axis=(1, 3)) for c in rgb]
+    t, idx = t[ss // 2::ss, ss // 2::ss], idx[ss // 2::ss, ss // 2::ss]
   rgb = jnp.stack([jnp.clip(c * 255.0 + 0.5, 0.0, 255.0) for c in rgb], axis=-1).astype(jnp.uint8)
   return RenderOutput(rgb=rgb, depth=t, seg=idx)
 

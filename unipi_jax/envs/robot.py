@@ -198,7 +198,7 @@ def _v(x):
 
 def arm_xml():
   """MJCF worldbody fragment of the arm (bodies link1..link6, tool, site tool_tip)."""
-  grey, blue, dark = (0.7, 0.7, 0.72, 1), (0.3, 0.45, 0.7, 1), (0.2, 0.2, 0.22, 1)
+  grey, blue, dark = (0.16, 0.16, 0.17, 1), (0.2, 0.2, 0.22, 1), (0.1, 0.1, 0.11, 1)
   geoms = [
       [_cyl("shoulder", (0, 0, 0), (0, 0, D[0] - 0.02), 0.06, dark)],
       [_capsule("upper_arm", (0, 0, 0.07), (A[1], 0, 0.07), 0.05, grey)],
@@ -216,9 +216,9 @@ def arm_xml():
     xml += geoms[i]
   xml.append(f'<body name="tool" pos="0 0 {D[5]:.9g}">')
   xml.append(_cyl("tool_body", (0, 0, 0), (0, 0, TOOL_LENGTH - 0.006), TOOL_RADIUS,
-                  (0.25, 0.25, 0.25, 1)))
+                  (0.12, 0.12, 0.13, 1)))
   xml.append(_cyl("tool_cup", (0, 0, TOOL_LENGTH - 0.008), (0, 0, TOOL_LENGTH), 0.016,
-                  (0.1, 0.1, 0.1, 1)))
+                  (0.05, 0.05, 0.05, 1)))
   xml.append(f'<site name="{TIP_SITE}" pos="0 0 {TOOL_LENGTH:.9g}" size="0.005" group="4"/>')
   xml.append("</body>" * 8)
   return "\n".join(xml)

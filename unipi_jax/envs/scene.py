@@ -79,9 +79,9 @@ class SceneConfig:
   box_collision: bool = False
   region_lo: tuple = (0.30, -0.30)
   region_hi: tuple = (0.70, 0.30)
-  camera_pos: tuple = (1.25, 0.0, 0.95)
-  camera_target: tuple = (0.38, 0.0, 0.2)
-  camera_fovy: float = 58.0
+  camera_pos: tuple = (1.18, 0.0, 2.42)
+  camera_target: tuple = (0.53, 0.0, 0.0)
+  camera_fovy: float = 10.75
 
   def validate(self):
     """Raises ValueError naming the first bad value."""
@@ -191,7 +191,7 @@ def _box_xml(cfg, pos):
   hx, hy = cfg.box_inner_half
   t, wh = cfg.box_wall_half
   ct = 4 if cfg.box_collision else 0
-  rgba = "0.55 0.4 0.25 1"
+  rgba = "0.72 0.55 0.32 1"
   walls = [((hx + t, 0, wh), (t, hy + 2 * t, wh)), ((-hx - t, 0, wh), (t, hy + 2 * t, wh)),
            ((0, hy + t, wh), (hx, t, wh)), ((0, -hy - t, wh), (hx, t, wh))]
   xml = [f'<body name="box" mocap="true" pos="{_v(pos)}">',
@@ -211,7 +211,7 @@ def scene_xml(cfg):
       '<light name="sun" pos="0.4 0 2.5" dir="0 0 -1" directional="true" diffuse="0.8 0.8 0.8"/>',
       '<geom name="plane" type="plane" size="0 0 1" rgba="0.5 0.5 0.5 0" group="3" '
       'contype="1" conaffinity="0" condim="3"/>',
-      '<geom name="table" type="box" pos="0.35 0 -0.03" size="0.5 0.45 0.03" material="table" '
+      '<geom name="table" type="box" pos="0.35 0 -0.03" size="0.5 0.45 0.03" material="table" rgba="0.3 0.3 0.32 1" '
       'contype="0" conaffinity="0"/>',
       _camera_xml(cfg),
       robot.arm_xml(),
@@ -226,7 +226,7 @@ def scene_xml(cfg):
       f'<option timestep="{cfg.timestep:.6g}" iterations="{cfg.iterations}" '
       f'ls_iterations="{cfg.ls_iterations}" solver="Newton" cone="pyramidal"/>',
       '<visual><global offwidth="640" offheight="480"/></visual>',
-      '<asset><material name="table" rgba="0.82 0.72 0.58 1" specular="0.1"/></asset>',
+      '<asset><material name="table" rgba="0.3 0.3 0.32 1" specular="0.1"/></asset>',
       "<worldbody>", *body, "</worldbody>", "</mujoco>"])
 
 
