@@ -172,6 +172,10 @@ UNET_CONFIGS = {
                       attention_heights=(12, 24), head_dim=64, cond_dim=512),
     "small": UNetConfig(base_channels=64, channel_mult=(1, 2, 4), num_res_blocks=1,
                         attention_heights=(12,), head_dim=64, cond_dim=256),
+    # The temporal SR of the shipped weights (interpolating between given frames needs
+    # less capacity than planning; keeps planner + TSR + IDM under 48 MB in bf16).
+    "compact": UNetConfig(base_channels=32, channel_mult=(1, 2, 4), num_res_blocks=1,
+                          attention_heights=(12,), head_dim=32, cond_dim=128, num_groups=8),
     # CPU tests: videos of 8x8 (levels 8, 4).
     "tiny": UNetConfig(base_channels=16, channel_mult=(1, 2), num_res_blocks=1,
                        attention_heights=(4,), head_dim=8, cond_dim=32, num_groups=4,
