@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from unipi_jax.eval import pretrained
 from unipi_jax.eval.rollout import UniPiAgent, idm_pair_apply
 from unipi_jax.planning import planner as planner_lib
 from unipi_jax.planning import policy as policy_lib
@@ -97,9 +98,15 @@ def load_model(workdir: str, frame_shape=(48, 64, 3), step: Optional[int] = None
     params = jax.tree.map(lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s),
                           shapes.ema_params, shardings.ema_params)
     return LoadedModel(config, module, params, tokenizer, -1)
+  from unipi_jax.training.restore import check_finite
+  if pretrained.is_exported(workdir):  # shipped weights (eval.pretrained), not a training run
+    flat, step = pretrained.read_params(workdir, shapes.ema_params)
+    params = pretrained.like(flat, shapes.ema_params,
+                             lambda a, s: jax.device_put(jnp.asarray(a, s.dtype), one))
+    check_finite(params, f"{workdir} (exported, step {step})")
+    return LoadedModel(config, module, params, tokenizer, step)
   manager = checkpoint.make_manager(workdir, config)
   state, _, _ = checkpoint.restore(manager, shapes, shardings, step)
-  from unipi_jax.training.restore import check_finite
   check_finite(state.ema_params, f"{workdir} step {int(state.step)}")   # NaN: an error, not 0%
   return LoadedModel(config, module, state.ema_params, tokenizer, int(state.step))
 
@@ -137,12 +144,22 @@ def make_agent(coarse: LoadedModel, tsr: Optional[LoadedModel], idm: LoadedModel
       schedule=make_schedule(coarse.config), coarse_frames=cv.num_frames,
       fine_frames=fine_frames, frame_stride=frame_stride,
       prediction=coarse.config.diffusion.prediction)
-  execution = dataclasses.replace(execution, frame_stride=frame_stride).validate()
-  agent = UniPiAgent(planner=models, idm_apply=idm_pair_apply(idm.module), coarse=coarse_sampling,
+  execution = idm_execution(idm, execution)
+  agent = UniPiAgent(planner=models, idm_apply=idm_pair_apply(idm.module, execution.action_space),
+                     coarse=coarse_sampling,
                      tsr=tsr_sampling or coarse_sampling, execution=execution)
   params = {"coarse": coarse.params, "tsr": tsr.params if tsr is not None else None,
             "idm": idm.params}
   return agent, params
+
+
+def idm_execution(idm: LoadedModel, execution: Optional[policy_lib.ExecutionConfig] = None
+                  ) -> policy_lib.ExecutionConfig:
+  """`execution` with the frame stride and action space of the inverse dynamics run `idm`."""
+  from unipi_jax.planning.actions import space_of_config
+  return dataclasses.replace(execution or policy_lib.ExecutionConfig(),
+                             frame_stride=idm.config.idm.frame_gap,
+                             action_space=space_of_config(idm.config).name).validate()
 
 
 def count_params(tree) -> int:
