@@ -52,7 +52,8 @@ class UniPiAgent:
 
   Attributes:
     planner: the planner's `PlannerModels`.
-    idm_apply: `(params, frames [N, 2, H, W, C]) -> float[N, 7]`, inverse dynamics.
+    idm_apply: `(params, prev [N, H, W, C], next [N, H, W, C]) -> float[N, dim]`, inverse
+      dynamics decoded into `execution.action_space` (`idm_pair_apply`).
     coarse: sampling settings of the coarse stage.
     tsr: sampling settings of the temporal-SR stage.
     execution: how plan-level actions become control steps (open/closed loop).
@@ -96,10 +97,17 @@ def instruction_kind(goals: np.ndarray) -> np.ndarray:
   return np.asarray(goals)[:, 0].astype(np.int32)
 
 
-def idm_pair_apply(idm_module) -> Callable:
-  """`idm_apply(params, frames)` -> the policy's `(params, prev, next)` convention."""
+def idm_pair_apply(idm_module, action_space: str = "joints_raw") -> Callable:
+  """`idm_apply(params, frames)` -> the policy's `(params, prev, next)` convention.
+
+  The outputs are decoded into plan-level actions of `action_space` (the IDM
+  run's `idm.action_space`, see `planning.actions`).
+  """
+  from unipi_jax.planning import actions as actions_lib
+  space = actions_lib.get_space(action_space)
+
   def apply(params, prev, nxt):
-    return idm_module.apply({"params": params}, jnp.stack([prev, nxt], axis=-4))
+    return space.decode(idm_module.apply({"params": params}, jnp.stack([prev, nxt], axis=-4)))
   return apply
 
 

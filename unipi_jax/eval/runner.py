@@ -200,10 +200,10 @@ def _idm_oracle(paths, env, *, execution, num_actions, abstract=False):
                              abstract=abstract)
   if idm.config.kind != "idm":
     raise ValueError(f"{paths[IDM]} is a {idm.config.kind!r} run; expected an inverse dynamics run")
-  execution = dataclasses.replace(execution or policy_lib.ExecutionConfig(),
-                                  frame_stride=idm.config.idm.frame_gap).validate()
+  execution = agent_lib.idm_execution(idm, execution)
   n = num_actions or default_num_actions(env, execution.frame_stride)
-  fn = idm_oracle_episode_fn(env, rollout_lib.idm_pair_apply(idm.module), idm.params, execution, n)
+  fn = idm_oracle_episode_fn(env, rollout_lib.idm_pair_apply(idm.module, execution.action_space),
+                             idm.params, execution, n)
   return fn, idm, execution, n
 
 
