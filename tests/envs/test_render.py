@@ -239,7 +239,9 @@ def test_parity_with_mujoco_task_scene():
   env = envs.make("blocks")
   model = copy.copy(env.mj_model)  # colours are written into this copy for MuJoCo
   states = _env_states(env, 20, np.random.default_rng(1))
-  out, ref, worst = _parity(model, states, 120, 160, model.camera(env.scene.camera).name)
+  # 240 x 320: seen from above the box walls are 1.2 cm strips, ~3 px wide at 120 x 160, where one
+  # boundary pixel of disagreement alone drops the IoU under 0.9
+  out, ref, worst = _parity(model, states, 240, 320, model.camera(env.scene.camera).name)
   print("min IoU per geom type (task scene):", worst)
   red = env.scene.block_geom[0]
   for k, (rgb_ref, seg_ref, _) in enumerate(ref):  # the painted block is plainly red in both

@@ -66,9 +66,9 @@ def test_parked_objects_out_of_view(built):
     local = cam_mat.T @ (np.asarray(p) - cam_pos)
     depth = -local[2]
     assert depth <= 0 or abs(local[1]) > np.tan(half) * depth or abs(local[0]) > np.tan(half) * 4 / 3 * depth
-  # The workspace corners and the arm base are in view.
+  # The workspace corners are in view (the camera frames the workspace; the arm base is behind it).
   lo, hi = scene.SceneConfig().region_lo, scene.SceneConfig().region_hi
-  for p in [(lo[0], lo[1], 0), (hi[0], hi[1], 0), (lo[0], hi[1], 0), (hi[0], lo[1], 0), (0, 0, 0.3)]:
+  for p in [(lo[0], lo[1], 0), (hi[0], hi[1], 0), (lo[0], hi[1], 0), (hi[0], lo[1], 0)]:
     local = cam_mat.T @ (np.asarray(p) - cam_pos)
     depth = -local[2]
     assert depth > 0 and abs(local[1]) < np.tan(half) * depth and abs(local[0]) < np.tan(half) * 4 / 3 * depth

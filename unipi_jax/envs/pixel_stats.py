@@ -122,12 +122,16 @@ def _hull(p):
   def half(pts):
     out = []
     for q in pts:
-      while len(out) >= 2 and np.cross(out[-1] - out[-2], q - out[-2]) <= 0:
+      while len(out) >= 2 and _cross2(out[-1] - out[-2], q - out[-2]) <= 0:
         out.pop()
       out.append(q)
     return out
   lower, upper = half(p), half(p[::-1])
   return np.array(lower[:-1] + upper[:-1])
+
+
+def _cross2(a, b):
+  return a[0] * b[1] - a[1] * b[0]
 
 
 def _clip_rect(poly, width, height):

@@ -1,6 +1,7 @@
 """Synthetic primitive scenes and the render speed benchmark.
 
 GPU: `python -m unipi_jax.envs.render_bench --batch 16384 --height 48 --width 64`
+Task scenes with anti-aliasing: `... --env paint_place --supersample 1 2 3 --method auto`
 """
 import argparse
 import json
@@ -76,7 +77,7 @@ def benchmark_render(batch, height, width, *, mj_model=None, states=None, iters=
     states: optional (geom_xpos [N,G,3], geom_xmat [N,G,9 or 3,3], geom_rgba [N,G,4]) arrays,
       tiled to `batch`; default `distinct` random object placements.
     iters: timed calls after one warm-up call.
-    **cfg_kwargs: RenderConfig fields (camera, shadows, method, static_geoms).
+    **cfg_kwargs: RenderConfig fields (camera, shadows, method, static_geoms, supersample).
 
   Returns:
     dict with frames_per_s, ms_per_batch, compile_s and the settings.
@@ -101,9 +102,21 @@ def benchmark_render(batch, height, width, *, mj_model=None, states=None, iters=
   jax.block_until_ready(out)
   dt = (time.perf_counter() - t0) / iters
   return {"batch": batch, "height": height, "width": width, "ngeom": int(mj_model.ngeom),
+          "supersample": cfg.supersample,
           "method": cfg.method, "unroll": cfg.unroll, "shadows": cfg.shadows, "static_geoms": cfg.static_geoms,
           "frames_per_s": batch / dt, "ms_per_batch": 1e3 * dt, "compile_s": compile_s,
           "device": str(jax.devices()[0].device_kind)}
+
+
+def env_states(env_name, n, seed=0):
+  """(mj_model, (geom_xpos [n,G,3], geom_xmat [n,G,9], geom_rgba [n,G,4])) of n reset scenes of an env."""
+  from unipi_jax.envs import registry  # noqa: PLC0415
+
+  env = registry.make(env_name, min_block_px=0)  # the renderer's own size is set by the benchmark
+  st = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(seed), n))
+  d = st.data
+  return env.mj_model, tuple(np.asarray(a, np.float32) for a in (
+      d.geom_xpos, d.geom_xmat.reshape(n, -1, 9), st.geom_rgba))
 
 
 def main(argv=None):
@@ -115,16 +128,27 @@ def main(argv=None):
   p.add_argument("--shadows", type=int, nargs="+", default=[1, 0])
   p.add_argument("--static_geoms", type=int, nargs="+", default=[1])
   p.add_argument("--unroll", type=int, nargs="+", default=[1])
+  p.add_argument("--supersample", type=int, nargs="+", default=[1])
+  p.add_argument("--env", default=None, help="render reset scenes of this environment (camera 'front') "
+                 "instead of the synthetic primitive scene")
   p.add_argument("--iters", type=int, default=10)
   args = p.parse_args(argv)
+  extra = {}
+  if args.env:
+    mj_model, states = env_states(args.env, 64)
+    extra = {"mj_model": mj_model, "states": states, "camera": "front"}
   for b in args.batch:
     for m in args.method:
       for s in args.shadows:
         for st in args.static_geoms:
           for u in args.unroll:
-            row = benchmark_render(b, args.height, args.width, iters=args.iters, method=m,
-                                   shadows=bool(s), static_geoms=bool(st), unroll=u)
-            print(json.dumps(row), flush=True)
+            for k in args.supersample:
+              row = benchmark_render(b, args.height, args.width, iters=args.iters, method=m,
+                                     shadows=bool(s), static_geoms=bool(st), unroll=u,
+                                     supersample=k, **extra)
+              if args.env:
+                row["env"] = args.env
+              print(json.dumps(row), flush=True)
 
 
 if __name__ == "__main__":
