@@ -59,7 +59,10 @@ def _common(c):
       tsr_num_steps=4, replan_every=0, action_mode="interpolate", videos=3,
       # with parallel_train: compile the evaluation in a fourth process while the models
       # train (from parameter shapes), so that the eval stage loads it from the cache
-      precompile=True))
+      precompile=True,
+      # diagnostic ladder rungs run after the evaluation (comma-separated subset of
+      # unipi_jax.eval.ladder.RUNGS, "" for none), on ladder_episodes scenes per split
+      ladder="", ladder_episodes=256, ladder_batch=64, ladder_planner_episodes=64))
   return c
 
 
@@ -344,6 +347,13 @@ def stage_eval(c, workdir):
   finally:
     monitoring.unregister_event_duration_listener(listen)
   results["compile_s_saved_by_cache"] = float(sum(saved))
+  if c.eval.ladder:
+    from unipi_jax.eval import ladder
+    args = _eval_args(c)
+    ladder.run_ladder(workdir, c.eval.ladder, episodes=c.eval.ladder_episodes,
+                      batch_size=c.eval.ladder_batch, seed=c.eval.seed,
+                      planner_episodes=c.eval.ladder_planner_episodes,
+                      coarse_sampling=args["coarse_sampling"], tsr_sampling=args["tsr_sampling"])
   return results
 
 
@@ -384,13 +394,20 @@ def write_report(workdir, c, name, stages, seconds, results):
   timing = "Stage wall times (s): " + ", ".join(f"{k} {v:.0f}" for k, v in seconds.items())
   timing += (f"; the evaluation loaded {results['compile_s_saved_by_cache']:.0f} s of compilation "
              "from the persistent cache")
-  md = report_lib.report_markdown("UniPi main job", results["markdown_table"], settings, videos,
-                                  timing)
+  from unipi_jax.eval import ladder
+  table_md = results["markdown_table"]
+  if results.get("breakdown_markdown"):
+    table_md += "\n" + results["breakdown_markdown"]
+  rungs = ladder.report_section(workdir)   # DIR/ladder/<rung>.json, when run
+  md = report_lib.report_markdown("UniPi main job", table_md + ("\n" + rungs + "\n" if rungs else ""),
+                                  settings, videos, timing)
   report_lib.atomic_write_bytes(os.path.join(workdir, REPORT_MD), md.encode())
   report_lib.write_json(os.path.join(workdir, REPORT_JSON), {
       "config_name": name, "config": json.loads(c.to_json()), "stages": stages,
       "seconds": seconds, "eval_compile_s_saved_by_cache": results["compile_s_saved_by_cache"],
-      "results": {k: results[k] for k in ("table", "settings", "episodes")}})
+      "results": {k: results[k] for k in ("table", "settings", "episodes", "progress")
+                  if k in results},
+      "ladder": ladder.report_lines(workdir)})
   return os.path.join(workdir, REPORT_MD)
 
 
@@ -432,6 +449,9 @@ def run(workdir, name="quick", sets=(), time_budget=0.0):
     raise ValueError(f"data.xla_flags={c.data.xla_flags!r} needs parallel_train=true (only then "
                      "does the data stage run in a process of its own)")
   check_config(c)
+  if c.eval.ladder:
+    from unipi_jax.eval import ladder
+    ladder.check_rungs(c.eval.ladder)   # an unknown rung fails before any stage runs
   done = completed_report(workdir, name, c)
   if done:
     print(f"[reproduce] {workdir} already holds the finished run of this config: {done} "

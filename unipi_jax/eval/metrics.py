@@ -105,3 +105,39 @@ def table_markdown(table: dict, title: str = "Task completion (%)") -> str:
 def table_json(table: dict) -> dict:
   """JSON-ready form of `results_table`."""
   return {split: {k: r.to_json() for k, r in row.items()} for split, row in table.items()}
+
+
+def progress_breakdown(progress: dict, stages) -> dict:
+  """{split: {stage: Rate}}: episodes that reached each task stage (failure breakdown).
+
+  progress: {split: bool[N, K]} flags per episode (K = len(stages)), e.g. the
+  env's grasped -> painted -> regrasped -> placed -> success.
+  """
+  stages = tuple(stages)
+  out = {}
+  for split, flags in progress.items():
+    flags = np.asarray(flags, bool)
+    if flags.ndim != 2 or flags.shape[1] != len(stages):
+      raise ValueError(f"split {split!r}: progress shape {flags.shape}; expected [N, "
+                       f"{len(stages)}] for stages {stages}")
+    out[split] = {s: success_rate(flags[:, i]) for i, s in enumerate(stages)}
+  return out
+
+
+def breakdown_markdown(breakdown: dict, title: str = "Failure breakdown (% of episodes "
+                       "that reached each stage)") -> str:
+  """Markdown rendering of `progress_breakdown` (rows: splits, columns: stages in order)."""
+  if not breakdown:
+    return ""
+  stages = list(next(iter(breakdown.values())))
+  lines = [f"**{title}**", "", "| split | " + " | ".join(stages) + " |",
+           "|---|" + "---|" * len(stages)]
+  for split, row in breakdown.items():
+    lines.append(f"| {split} | " + " | ".join(
+        f"{row[s].mean:.1f}" if row[s].episodes else "n/a" for s in stages) + " |")
+  return "\n".join(lines) + "\n"
+
+
+def breakdown_json(breakdown: dict) -> dict:
+  """JSON-ready form of `progress_breakdown`."""
+  return {split: {k: r.to_json() for k, r in row.items()} for split, row in breakdown.items()}

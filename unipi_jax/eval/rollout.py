@@ -38,12 +38,22 @@ class Rollout:
     frames: uint8[B, N + 1, H, W, 3] observations every `frame_stride` control steps.
     plans: uint8[B, P, T, H, W, 3] the video plans made (P = 0 for the oracle).
     controls: float32[B, S, 7] the control actions sent to the environment.
+    progress: bool[B, K] the env's task-progress flags on the final state
+      (`env.progress`, stages `env.PROGRESS_STAGES`; K = 0 for an env without them).
   """
   success: jax.Array
   goal: jax.Array
   frames: jax.Array
   plans: jax.Array
   controls: jax.Array
+  progress: jax.Array
+
+
+def final_progress(env, final) -> jax.Array:
+  """bool[B, K]: `env.progress` of each final state, or bool[B, 0] if the env has none."""
+  if hasattr(env, "progress"):
+    return jax.vmap(env.progress)(final).astype(bool)
+  return jnp.zeros((jax.tree.leaves(final)[0].shape[0], 0), bool)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -142,7 +152,8 @@ def unipi_episodes(env, agent: UniPiAgent, params: dict, goal: jax.Array, keys: 
                                      cfg=agent.execution)
   return Rollout(success=jax.vmap(env.success)(final), goal=goal,
                  frames=planner_lib.to_uint8_frames(out["frames"]),
-                 plans=planner_lib.to_uint8_frames(out["plans"]), controls=out["controls"])
+                 plans=planner_lib.to_uint8_frames(out["plans"]), controls=out["controls"],
+                 progress=final_progress(env, final))
 
 
 def oracle_episodes(env, goal: jax.Array, keys: jax.Array, *, num_steps: int, frame_stride: int,
@@ -171,7 +182,8 @@ def oracle_episodes(env, goal: jax.Array, keys: jax.Array, *, num_steps: int, fr
   controls = jnp.moveaxis(actions.reshape((-1,) + actions.shape[2:]), 0, 1)
   h, w = frames.shape[2:4]
   return Rollout(success=jax.vmap(env.success)(final), goal=goal, frames=frames,
-                 plans=jnp.zeros((batch_size, 0, 0, h, w, 3), jnp.uint8), controls=controls)
+                 plans=jnp.zeros((batch_size, 0, 0, h, w, 3), jnp.uint8), controls=controls,
+                 progress=final_progress(env, final))
 
 
 def idm_oracle_episodes(env, idm_apply: Callable, idm_params, goal: jax.Array, keys: jax.Array, *,
@@ -198,7 +210,7 @@ def idm_oracle_episodes(env, idm_apply: Callable, idm_params, goal: jax.Array, k
   frames = jnp.concatenate([video[:, :1], frames], axis=1)
   return Rollout(success=jax.vmap(env.success)(final), goal=goal,
                  frames=planner_lib.to_uint8_frames(frames), plans=ref.frames[:, None, 1:],
-                 controls=controls)
+                 controls=controls, progress=final_progress(env, final))
 
 
 def episode_keys(seed: int, indices: np.ndarray) -> jax.Array:

@@ -48,7 +48,8 @@ def _gif_entries(out_dir, split, out, max_videos):
 def evaluate(episode_fn: Callable, split: language.Split, out_dir: str, *, episodes: int,
              batch_size: int, seed: int = 0, encode: Callable = lambda g: {},
              splits=("seen", "novel"), settings: Optional[dict] = None, max_videos: int = 4,
-             bootstrap: int = 1000, title: str = "UniPi evaluation") -> dict:
+             bootstrap: int = 1000, title: str = "UniPi evaluation",
+             stages=None) -> dict:
   """Runs every split, writes results.json, report.md and GIFs; returns the results dict.
 
   Args:
@@ -62,11 +63,13 @@ def evaluate(episode_fn: Callable, split: language.Split, out_dir: str, *, episo
     settings: recorded in the JSON and the report.
     max_videos: GIFs per split.
     bootstrap: bootstrap resamples (0: off).
+    stages: names of the env's progress flags (`env.PROGRESS_STAGES`) for the
+      failure breakdown of `Rollout.progress` (table per split); none: no breakdown.
   """
   if episodes < 1:
     raise ValueError(f"episodes={episodes}; expected >= 1")
   os.makedirs(out_dir, exist_ok=True)
-  outcomes, kinds, per_episode, videos, seconds = {}, {}, {}, {}, {}
+  outcomes, kinds, per_episode, videos, seconds, progress = {}, {}, {}, {}, {}, {}
   has_plans = True
   for i, name in enumerate(splits):
     out, dt = run_split(episode_fn, rollout_lib.split_goals(split, name), episodes=episodes,
@@ -77,18 +80,28 @@ def evaluate(episode_fn: Callable, split: language.Split, out_dir: str, *, episo
     videos[name] = _gif_entries(out_dir, name, out, max_videos)
     has_plans = has_plans and out.plans.shape[1] > 0
     seconds[name] = dt
+    if out.progress.shape[1]:
+      progress[name] = out.progress
   table = metrics.results_table(outcomes, kinds, bootstrap=bootstrap)
+  if progress and stages is None:
+    stages = [f"stage_{i}" for i in range(next(iter(progress.values())).shape[1])]
+  breakdown = metrics.progress_breakdown(progress, stages) if progress else {}
   settings = dict(settings or {}, episodes_per_split=episodes, batch_size=batch_size, seed=seed,
                   backend=jax.default_backend())
   results = {"table": metrics.table_json(table), "settings": settings, "seconds": seconds,
-             "episodes": per_episode, "videos": videos}
+             "episodes": per_episode, "videos": videos,
+             "progress": metrics.breakdown_json(breakdown)}
   report.write_json(os.path.join(out_dir, RESULTS_FILE), results)
   timing = "Wall time per split (s, including compilation in the first): " + ", ".join(
       f"{k} {v:.1f}" for k, v in seconds.items())
-  md = report.report_markdown(title, metrics.table_markdown(table), settings, videos, timing,
+  table_md = metrics.table_markdown(table)
+  if breakdown:
+    table_md += "\n" + metrics.breakdown_markdown(breakdown)
+  md = report.report_markdown(title, table_md, settings, videos, timing,
                               **({} if has_plans else {"gallery": "Executed rollouts"}))
   report.atomic_write_bytes(os.path.join(out_dir, REPORT_FILE), md.encode())
   results["markdown_table"] = metrics.table_markdown(table)
+  results["breakdown_markdown"] = metrics.breakdown_markdown(breakdown)
   results["out_dir"] = out_dir
   return results
 
@@ -171,7 +184,7 @@ def _unipi(paths, env, *, coarse_sampling, tsr_sampling, execution, num_actions,
   return fn, token_encoder(models["planner"], models["tsr"]), models, agent, n
 
 
-POLICIES = ("unipi", "oracle", "idm_oracle")
+POLICIES = ("unipi", "oracle", "idm_oracle", "replay")
 
 
 def _check_policy(policy):
@@ -216,8 +229,10 @@ def evaluate_workdir(workdir: str, *, policy: str = "unipi", episodes: int = 32,
   """Evaluates `policy` on the environment of `workdir`/data.
 
   Policies: "unipi" (plan, inverse dynamics, act), "oracle" (the scripted
-  oracle through the same harness) and "idm_oracle" (the inverse dynamics on
-  the oracle's own video: UniPi with a perfect planner). The models are
+  oracle through the same harness), "idm_oracle" (the inverse dynamics on
+  the oracle's own video: UniPi with a perfect planner) and "replay" (the
+  demos' plan-level labels through the executor: a perfect planner and IDM;
+  see eval.ladder). The models are
   restored from `workdir`/{planner,tsr,idm} (or `dirs` overriding any of
   "data", "planner", "tsr", "idm"). Results go to
   `out_dir` (default `workdir`/eval_<policy>). Returns the results dict.
@@ -230,16 +245,25 @@ def evaluate_workdir(workdir: str, *, policy: str = "unipi", episodes: int = 32,
   settings = {"policy": policy, "env": type(env).__name__,
               "episode_length": env.config.episode_length,
               "resolution": f"{env.config.height}x{env.config.width}"}
+  stages = getattr(env, "PROGRESS_STAGES", None)
   if policy == "oracle":
     return evaluate(oracle_episode_fn(env), env.split, out_dir, episodes=episodes,
                     batch_size=batch_size, seed=seed, splits=splits, settings=settings,
-                    max_videos=max_videos, title="Scripted oracle through the evaluation harness")
+                    max_videos=max_videos, title="Scripted oracle through the evaluation harness",
+                    stages=stages)
+  if policy == "replay":
+    from unipi_jax.eval import ladder
+    _, fn, replay_settings = ladder.replay_setup(workdir, dirs=dirs)
+    settings.update(replay_settings)
+    return evaluate(fn, env.split, out_dir, episodes=episodes, batch_size=batch_size, seed=seed,
+                    splits=splits, settings=settings, max_videos=max_videos, stages=stages,
+                    title="The demos' plan-level labels replayed through the executor")
   if policy == "idm_oracle":
     fn, idm, execution, n = _idm_oracle(paths, env, execution=execution, num_actions=num_actions)
     settings.update(execution=str(execution), plan_actions=n, train_steps={"idm": idm.step},
                     params={"idm": agent_lib.count_params(idm.params)})
     return evaluate(fn, env.split, out_dir, episodes=episodes, batch_size=batch_size, seed=seed,
-                    splits=splits, settings=settings, max_videos=max_videos,
+                    splits=splits, settings=settings, max_videos=max_videos, stages=stages,
                     title="Inverse dynamics on the oracle's video (a perfect planner)")
   fn, encode, models, agent, n = _unipi(
       paths, env, coarse_sampling=coarse_sampling, tsr_sampling=tsr_sampling,
@@ -252,7 +276,7 @@ def evaluate_workdir(workdir: str, *, policy: str = "unipi", episodes: int = 32,
       params={k: agent_lib.count_params(m.params) for k, m in used})
   return evaluate(fn, env.split, out_dir, episodes=episodes, batch_size=batch_size, seed=seed,
                   encode=encode, splits=splits, settings=settings, max_videos=max_videos,
-                  title="UniPi: task completion on seen and novel instructions")
+                  stages=stages, title="UniPi: task completion on seen and novel instructions")
 
 
 def lower_workdir(workdir: str, *, policy: str = "unipi", episodes: int = 32,
@@ -272,6 +296,9 @@ def lower_workdir(workdir: str, *, policy: str = "unipi", episodes: int = 32,
   env = env_from_dataset(paths[DATA])
   if policy == "oracle":
     fn, encode = oracle_episode_fn(env), lambda g: {}
+  elif policy == "replay":
+    from unipi_jax.eval import ladder
+    fn, encode = ladder.replay_setup(workdir, dirs=dirs)[1], lambda g: {}
   elif policy == "idm_oracle":
     fn, encode = _idm_oracle(paths, env, execution=execution, num_actions=num_actions,
                              abstract=abstract)[0], lambda g: {}

@@ -1,0 +1,59 @@
+"""The diagnostic ladder on a main-job workdir: every link of the UniPi chain on its own.
+
+  python -m experiments.ladder --workdir DIR [--rungs replay,sensitivity,idm,planner]
+      [--episodes N] [--batch B] [--planner_episodes N] [--splits seen,novel]
+
+Rungs (unipi_jax.eval.ladder): replay (the demos' plan-level labels through the
+executor), sensitivity (replay under joint noise and tip bias: table + PNG), idm
+(the inverse dynamics alone: tip error per oracle phase, suction on switches,
+idm_oracle success), planner (plans against the oracle's video from the same
+reset). Writes DIR/ladder/<rung>.json (each with a one-line summary that the
+main job's report lists) and prints the lines.
+"""
+import argparse
+import json
+import sys
+
+from unipi_jax.eval import ladder
+from unipi_jax.planning import SampleConfig
+
+
+def parse_args(argv):
+  p = argparse.ArgumentParser(prog="python -m experiments.ladder", description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+  p.add_argument("--workdir", required=True)
+  p.add_argument("--rungs", default=",".join(ladder.RUNGS),
+                 help=f"comma-separated subset of {ladder.RUNGS}")
+  p.add_argument("--episodes", type=int, default=256, help="scenes per split")
+  p.add_argument("--batch", type=int, default=64, help="scenes per jitted batch")
+  p.add_argument("--planner_episodes", type=int, default=0,
+                 help="scenes per split of the planner rung (0: --episodes)")
+  p.add_argument("--seed", type=int, default=0)
+  p.add_argument("--splits", default="seen,novel")
+  p.add_argument("--guidance_coarse", type=float, default=1.0)
+  p.add_argument("--guidance_tsr", type=float, default=None)
+  p.add_argument("--num_steps", type=int, default=32, help="coarse sampling steps")
+  p.add_argument("--tsr_num_steps", type=int, default=None)
+  for k in ("data", "planner", "tsr", "idm"):
+    p.add_argument(f"--{k}_dir", default=None, help=f"override DIR/{k}")
+  return p.parse_args(argv)
+
+
+def main(argv=None):
+  a = parse_args(sys.argv[1:] if argv is None else argv)
+  rungs = ladder.check_rungs(a.rungs)   # before anything loads or compiles
+  coarse = SampleConfig(a.guidance_coarse, "ddim", a.num_steps)
+  tsr = SampleConfig(a.guidance_coarse if a.guidance_tsr is None else a.guidance_tsr, "ddim",
+                     a.tsr_num_steps or a.num_steps)
+  dirs = {k: getattr(a, f"{k}_dir") for k in ("data", "planner", "tsr", "idm")
+          if getattr(a, f"{k}_dir")}
+  rows = ladder.run_ladder(a.workdir, rungs, episodes=a.episodes, batch_size=a.batch,
+                           seed=a.seed, splits=tuple(a.splits.split(",")),
+                           planner_episodes=a.planner_episodes or None, dirs=dirs,
+                           coarse_sampling=coarse, tsr_sampling=tsr)
+  print(json.dumps({r: row["line"] for r, row in rows.items()}, indent=1))
+  return rows
+
+
+if __name__ == "__main__":
+  main()

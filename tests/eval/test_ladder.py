@@ -1,0 +1,259 @@
+"""The diagnostic ladder: replay of the demo labels, its sensitivity, the IDM alone, the planner
+alone, the failure breakdown; unknown rungs and policies fail before any compile.
+
+The environment is the one of tests/eval/test_oracle_harness.py (24x32, 3 blocks, 2 bowls);
+the workdir holds only its data manifest (and, for the IDM rung, an untrained IDM run).
+"""
+import dataclasses
+import json
+import os
+
+import imageio.v2 as imageio
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from unipi_jax.data import generate, store
+from unipi_jax.envs import oracle, robot
+from unipi_jax.eval import ladder, metrics, runner
+from unipi_jax.planning import actions as actions_lib
+
+SCENES = 32            # the replay runs all of them in one jitted batch
+REPLAY_FLOOR = 0.9     # success of the replayed demo labels on SCENES fresh scenes
+
+
+@pytest.fixture(scope="module")
+def env():
+  return generate.make_env("paint_place", "seen", (24, 32), num_blocks=3, num_bowls=2)
+
+
+@pytest.fixture(scope="module")
+def workdir(env, tmp_path_factory):
+  wd = str(tmp_path_factory.mktemp("ladder"))
+  os.makedirs(os.path.join(wd, "data"))
+  store.write_json(os.path.join(wd, "data", store.MANIFEST), {
+      "env": "paint_place", "config": {"env_config": generate._jsonable(
+          dataclasses.asdict(env.config))}})
+  return wd
+
+
+def test_unknown_rung_or_policy_is_a_value_error_before_any_compile(workdir):
+  with pytest.raises(ValueError, match=r"unknown \['idm_only'\].*replay"):
+    ladder.check_rungs("replay,idm_only")
+  with pytest.raises(ValueError, match="non-empty"):
+    ladder.check_rungs("")
+  from experiments import ladder as ladder_cli
+  with pytest.raises(ValueError, match="bogus"):
+    ladder_cli.main(["--workdir", workdir, "--rungs", "bogus"])
+  with pytest.raises(ValueError, match="policy='replays'.*replay"):
+    runner.evaluate_workdir(workdir, policy="replays")
+  assert ladder.check_rungs("replay,sensitivity") == ("replay", "sensitivity")
+
+
+def test_perturbed_labels_move_the_tip_by_the_bias_and_the_joints_by_the_noise():
+  rot = robot.top_down_rot(jnp.float32(oracle.TOOL_YAW))
+  home = jnp.asarray(robot.HOME_Q, jnp.float32)
+  # two top-down poses over the table, solved like the oracle's
+  tips = jnp.asarray([[0.45, 0.05, 0.08], [0.55, -0.10, 0.12]], jnp.float32)
+  q = jax.vmap(lambda t: robot.ik(t, rot, home, iterations=40))(tips)
+  labels = jnp.concatenate([q, jnp.asarray([[1.0], [0.0]])], -1)[None].repeat(3, 0)  # [3, 2, 7]
+  keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.arange(3))
+  space = actions_lib.get_space("joints_raw")
+  fn = jax.jit(lambda l, n, b: ladder.perturb_labels(l, keys, n, b, space))
+  same = fn(labels, 0.0, 0.0)
+  np.testing.assert_array_equal(same, labels)
+  biased = fn(labels, 0.0, 0.01)
+  tip_of = lambda x: np.asarray(actions_lib.tip_of_joints(x[..., :6]))
+  np.testing.assert_allclose(tip_of(biased) - tip_of(labels),
+                             np.broadcast_to([0.0, 0.0, 0.01], (3, 2, 3)), atol=5e-4)
+  np.testing.assert_array_equal(biased[..., 6], labels[..., 6])   # suction untouched
+  noisy = np.asarray(fn(labels, 0.02, 0.0)) - np.asarray(labels)
+  assert np.all(noisy[..., 6] == 0)
+  assert 0.01 < noisy[..., :6].std() < 0.03 and abs(noisy[..., :6].mean()) < 0.015
+  # tip actions: the bias is added to z
+  tip = jnp.asarray([[[0.5, 0.0, 0.1, 1.0]]])
+  out = ladder.perturb_labels(tip, keys[:1], 0.0, 0.005, actions_lib.get_space("tip"))
+  np.testing.assert_allclose(out, [[[0.5, 0.0, 0.105, 1.0]]], atol=1e-7)
+  with pytest.raises(ValueError, match="joint noise needs a joint action space"):
+    ladder.perturb_labels(tip, keys[:1], 0.01, 0.0, actions_lib.get_space("tip"))
+
+
+@pytest.fixture(scope="module")
+def replay(workdir):
+  return ladder.rung_replay(workdir, episodes=SCENES, batch_size=SCENES, splits=("seen",), seed=3)
+
+
+def test_replay_of_the_demo_labels_solves_the_scenes(workdir, replay, env):
+  with open(os.path.join(workdir, "ladder", "replay.json")) as f:
+    row = json.load(f)
+  assert row["episodes_per_split"] == SCENES and row["settings"]["action_offset"] == 3
+  assert row["settings"]["frame_stride"] == 4 and row["settings"]["plan_actions"] == 20
+  assert row["success"]["seen"] >= REPLAY_FLOOR, row["success"]
+  stages = env.PROGRESS_STAGES
+  flags = row["progress"]["seen"]
+  assert list(flags) == list(stages)
+  assert flags["success"] == pytest.approx(row["success"]["seen"])  # the last stage is success
+  assert flags["grasped"] >= flags["placed"] >= flags["success"] - 1e-9
+  assert ladder.report_lines(workdir)[0].startswith("- replay: perfect-label replay success")
+
+
+def test_sensitivity_table_and_png(workdir, replay):
+  # two of the six default errors (each is a full replay on the CPU); the program is the
+  # replay's (cached: the errors are array arguments)
+  ps = (ladder.Perturbation(tip_bias_z=0.01), ladder.Perturbation(joint_noise=0.02))
+  row = ladder.rung_sensitivity(workdir, episodes=SCENES, batch_size=SCENES, splits=("seen",),
+                                seed=3, perturbations=ps)
+  rows = row["rows"]
+  assert [r["perturbation"] for r in rows] == ["tip +10 mm (z)", "joint noise σ 0.02 rad"]
+  assert list(rows[1]["progress"]["seen"]) == ["grasped", "painted", "regrasped", "placed",
+                                               "success"]
+  assert rows[1]["progress"]["seen"]["success"] == pytest.approx(rows[1]["success"]["seen"])
+  md = open(os.path.join(workdir, "ladder", "sensitivity.md")).read()
+  assert "| tip +10 mm (z) |" in md and "sensitivity.png" in md
+  img = imageio.imread(os.path.join(workdir, "ladder", "sensitivity.png"))
+  assert img.shape == (224, 12 + 2 * 40, 3)
+  # bar heights encode the rates: count the coloured pixels of each bar's column
+  for i, r in enumerate(rows):
+    col = img[12:212, 12 + i * 40 + 14]
+    filled = int(np.sum(np.any(col != 255, -1) & np.any(col != 200, -1))) - 1   # less the axis
+    assert abs(filled - r["success"]["seen"] * 199) <= 1, (i, filled)
+
+
+def test_bar_chart_heights_by_hand(tmp_path):
+  img = ladder.bar_chart_png(["none", "tip +5 mm", "joint noise"], [1.0, 0.5, 0.0],
+                             str(tmp_path / "c.png"), height=101, bar=4, gap=2)
+  assert img.shape == (105, 2 + 3 * 6, 3)
+  bar = lambda i: img[2:103, 2 + i * 6 + 1]
+  # a bar of value v is round(v * 100) px tall above the black axis row (the 101st)
+  assert (bar(0) == (110, 110, 110)).all(-1).sum() == 100   # full height, grey
+  assert (bar(1) == (40, 100, 200)).all(-1).sum() == 50     # half, blue
+  assert (bar(2) == (230, 130, 30)).all(-1).sum() == 0      # nothing above the axis
+  assert (bar(2)[-1] == 0).all()
+  np.testing.assert_array_equal(imageio.imread(str(tmp_path / "c.png")), img)
+
+
+def test_idm_metrics_by_hand():
+  """Tip space: prediction = label tip + 1 cm in x (every frame); suction wrong on one of the
+  two switch frames, right everywhere else."""
+  rng = np.random.default_rng(0)
+  n = 20
+  q = np.asarray(robot.HOME_Q, np.float32) + 0.1 * rng.standard_normal((2, n, 6)).astype(np.float32)
+  suction = np.zeros((2, n, 1), np.float32)
+  suction[:, 4:9] = 1.0                       # on at label 4, off at label 9: 2 switches each
+  demo = np.concatenate([q, suction], -1)
+  tip = np.asarray(actions_lib.tip_of_joints(jnp.asarray(q)))
+  pred = np.concatenate([tip + [0.01, 0.0, 0.0], suction], -1)
+  pred[0, 4, 3] = 0.0                         # episode 0 misses the grasp switch
+  steps = ladder.label_steps(n, 4, 3)
+  m = ladder.idm_metrics(pred, demo, steps, actions_lib.get_space("tip"))
+  assert m["tip_error_cm"] == pytest.approx(1.0, abs=1e-3)
+  assert m["suction_switches"] == 4 and m["suction_switch_accuracy"] == pytest.approx(0.75)
+  assert m["suction_accuracy"] == pytest.approx(1 - 1 / 40)
+  # labels at steps 3, 7, ..., 79; the first phase (approach) covers steps [0, its duration)
+  assert m["per_phase"]["approach"]["labels"] == 2 * int(np.sum(steps < oracle.PHASES[0][1]))
+  assert m["per_phase"]["after_schedule"]["labels"] == 2 * int(np.sum(steps >= oracle.SCHEDULE_LENGTH))
+  assert sum(p["labels"] for p in m["per_phase"].values()) == 2 * n
+
+
+def test_plan_quality_by_hand():
+  b, t, h, w = 2, 3, 4, 5
+  x0 = np.full((b, h, w, 3), 100, np.uint8)
+  ref = np.repeat(x0[:, None], t, 1).copy()
+  ref[:, :, 0, :2] = 200                   # the oracle's video changes 2 pixels (10%)
+  plans = ref.copy()
+  plans[0, :, 0, :2] = 190                 # episode 0: off by 10 levels on them
+  plans[1, :, 3, 4] = 0                    # episode 1: exact on them, wrong elsewhere
+  mask = np.zeros((b, h, w), bool)
+  mask[:, 0, :2] = True                    # the block sits on the changing pixels
+  q = ladder.plan_quality(plans, ref, x0, mask)
+  assert q["changed_fraction"] == pytest.approx(0.1)
+  psnr0 = 10 * np.log10(255 ** 2 / 100.0)
+  psnr1 = 10 * np.log10(255 ** 2 / 1e-10)
+  assert q["psnr_changed"] == pytest.approx((psnr0 + psnr1) / 2)
+  assert q["goal_block_moved"] == 1.0      # both plans' last frames changed the block's pixels
+  q = ladder.plan_quality(np.repeat(x0[:, None], t, 1), ref, x0, mask)
+  assert q["goal_block_moved"] == 0.0
+  with pytest.raises(ValueError, match="expected"):
+    ladder.plan_quality(plans[:, :2], ref, x0, mask)
+
+
+def test_progress_breakdown_table():
+  flags = {"seen": np.array([[1, 1, 0], [1, 0, 0], [0, 0, 0], [1, 1, 1]], bool)}
+  b = metrics.progress_breakdown(flags, ("grasped", "painted", "success"))
+  assert b["seen"]["grasped"].mean == 75.0 and b["seen"]["painted"].mean == 50.0
+  assert b["seen"]["success"].mean == 25.0
+  md = metrics.breakdown_markdown(b)
+  assert "| split | grasped | painted | success |" in md and "| seen | 75.0 | 50.0 | 25.0 |" in md
+  assert metrics.breakdown_json(b)["seen"]["painted"]["successes"] == 2
+  with pytest.raises(ValueError, match="progress shape"):
+    metrics.progress_breakdown(flags, ("grasped",))
+
+
+@pytest.fixture(scope="module")
+def idm_run(workdir, env):
+  """An untrained IDM run (experiments/configs/idm.py:tiny, initial weights) in workdir/idm."""
+  from experiments.configs import idm as idm_config
+  from unipi_jax.eval import agent
+  from unipi_jax.training import checkpoint
+  from unipi_jax.training.optim import make_optimizer
+  from unipi_jax.training.state import TrainState
+  cfg = idm_config.get_config("tiny")
+  cfg.idm.frame_gap, cfg.idm.action_offset = 4, 3
+  d = os.path.join(workdir, "idm")
+  checkpoint.write_config(d, cfg)
+  module = agent.build_module(cfg, None)
+  frames = jnp.zeros((1, 2, env.config.height, env.config.width, 3))
+  params = module.init({"params": jax.random.key(0), "dropout": jax.random.key(1)}, frames)["params"]
+  state = TrainState.create(params=params, tx=make_optimizer(cfg), rng=jax.random.key(2))
+  manager = checkpoint.make_manager(d, cfg)
+  checkpoint.save(manager, state, cfg, {})
+  manager.wait_until_finished()
+  return d
+
+
+def test_idm_rung_on_an_untrained_run(workdir, idm_run):
+  row = ladder.rung_idm(workdir, episodes=4, batch_size=4, splits=("seen",), seed=3)
+  m = row["metrics"]["seen"]
+  # 4 scenes x 20 labels, every label in exactly one phase (or after the schedule)
+  assert sum(p["labels"] for p in m["per_phase"].values()) == 4 * 20
+  assert set(m["per_phase"]) <= set(n for n, *_ in oracle.PHASES) | {"after_schedule"}
+  assert m["tip_error_cm"] > 0 and np.isfinite(m["tip_error_cm"])
+  assert m["suction_switches"] == 4 * 4      # grasp, paint release, regrasp, release per scene
+  assert 0.0 <= m["suction_switch_accuracy"] <= 1.0
+  assert 0.0 <= row["idm_oracle_success"]["seen"] <= 1.0
+  with open(os.path.join(workdir, "ladder", "idm.json")) as f:
+    assert json.load(f)["line"].startswith("IDM alone")
+  with open(os.path.join(workdir, "ladder", "idm_oracle", runner.RESULTS_FILE)) as f:
+    res = json.load(f)
+  assert list(res["progress"]["seen"]) == list(generate.make_env(
+      "paint_place", "seen", (24, 32), num_blocks=3, num_bowls=2).PROGRESS_STAGES)
+
+
+def test_planner_probe_with_a_frozen_stand_in(env):
+  """A planner that predicts x0 for every frame (x0-prediction, no guidance): its plans never
+  move the oracle's block, the block's pixels are found in the segmentation, and the plan
+  matches the oracle's video only where the oracle's video does not change."""
+  from unipi_jax import diffusion
+  from unipi_jax.eval import rollout
+  from unipi_jax.planning import ExecutionConfig, PlannerModels, SampleConfig
+  frozen = lambda params, z, logsnr, cond: jnp.broadcast_to(cond["first_frame"][:, None], z.shape)
+  models = PlannerModels(coarse_apply=frozen, tsr_apply=None, schedule=diffusion.cosine_schedule(),
+                         coarse_frames=20, fine_frames=20, frame_stride=4, prediction="x0")
+  agent = rollout.UniPiAgent(planner=models, idm_apply=None, coarse=SampleConfig(0.0, "ddim", 1),
+                             tsr=SampleConfig(0.0, "ddim", 1), execution=ExecutionConfig())
+  b = 4
+  goals = rollout.sample_goals(env.split.goals("seen"), b, seed=3)
+  text = {"text_ids": jnp.ones((b, 3), jnp.int32), "text_mask": jnp.ones((b, 3), bool)}
+  env.renderer
+  fn = jax.jit(lambda goal, keys: ladder.planner_probe(
+      env, agent, {"coarse": {}}, goal, keys, text, text,
+      oracle_action=lambda st: oracle.oracle_action(env, st)))
+  plans, ref, x0, mask = jax.device_get(fn(jnp.asarray(goals),
+                                           rollout.episode_keys(3, np.arange(b))))
+  assert plans.shape == ref.shape == (b, 20, 24, 32, 3)
+  assert np.abs(plans.astype(int) - x0[:, None]).max() <= 1       # the frozen plan is x0
+  assert (mask.sum((1, 2)) >= 4).all()                             # the block is visible
+  q = ladder.plan_quality(plans, ref, x0, mask)
+  assert q["goal_block_moved"] == 0.0 and 0 < q["changed_fraction"] < 0.5
+  assert q["psnr_all"] > q["psnr_changed"]

@@ -1,0 +1,647 @@
+"""The diagnostic ladder: every link of the UniPi chain measured on its own.
+
+Each rung writes one JSON file `<workdir>/ladder/<rung>.json` holding its
+figures and a one-line summary (`"line"`) that the main job's report lists.
+
+  replay       Perfect-label replay: the demos' plan-level labels (the inverse
+               dynamics' label of each frame pair: the oracle's action of control
+               step start + action_offset, pairs every frame_stride steps) executed
+               through the policy's executor on fresh oracle scenes. The ceiling of
+               any UniPi policy with this executor.
+  sensitivity  Replay success under joint noise (Gaussian sigma on the 6 joint
+               targets) and a tool-tip bias in z (joint actions: IK of fk(q) + bias,
+               top-down at oracle.TOOL_YAW; tip actions: added to z). Table + PNG.
+  idm          The inverse dynamics alone, on the oracle's video of fresh scenes:
+               tool-tip error (cm, forward kinematics) per oracle phase, suction
+               accuracy on the frames where suction switches, and the idm_oracle
+               policy's success.
+  planner      The video planner alone against the oracle's video from the same
+               reset: PSNR on the pixels the oracle's video changes, and the
+               fraction of plans in which the oracle's block moves.
+
+The failure breakdown (grasped -> painted -> regrasped -> placed -> success)
+is part of every policy's evaluation (`runner.evaluate`, from `Rollout.progress`).
+
+Replay and sensitivity need only the data manifest (the environment); idm needs
+the IDM run, planner the planner (and TSR) runs. All rungs draw instructions and
+scenes as the evaluation does (`rollout.sample_goals`, `rollout.episode_keys`).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from typing import Callable, Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from unipi_jax.eval import report, rollout as rollout_lib
+
+RUNGS = ("replay", "sensitivity", "idm", "planner")
+LADDER_DIR = "ladder"
+NOISE_SALT = 0x5EED   # folded into an episode's key for its joint noise
+CHANGE_THRESHOLD = 16  # uint8 levels: a pixel "changes" when any channel moves by more
+
+
+def check_rungs(rungs) -> tuple:
+  """The rung names as a tuple; ValueError naming an unknown one (before any compile)."""
+  if isinstance(rungs, str):
+    rungs = tuple(r for r in rungs.split(",") if r)
+  rungs = tuple(rungs)
+  bad = [r for r in rungs if r not in RUNGS]
+  if bad or not rungs:
+    raise ValueError(f"rungs={list(rungs)}: unknown {bad}; expected a non-empty subset of {RUNGS}")
+  return rungs
+
+
+@dataclasses.dataclass(frozen=True)
+class Perturbation:
+  """An error added to the replayed labels.
+
+  Attributes:
+    joint_noise: standard deviation (rad) of Gaussian noise on the 6 joint targets.
+    tip_bias_z: tool-tip offset in z (m), applied through IK for joint actions.
+  """
+  joint_noise: float = 0.0
+  tip_bias_z: float = 0.0
+
+  @property
+  def name(self) -> str:
+    if self.joint_noise and self.tip_bias_z:
+      return f"joint noise σ {self.joint_noise:g} rad, tip {1000 * self.tip_bias_z:+g} mm"
+    if self.joint_noise:
+      return f"joint noise σ {self.joint_noise:g} rad"
+    if self.tip_bias_z:
+      return f"tip {1000 * self.tip_bias_z:+g} mm (z)"
+    return "none"
+
+
+SENSITIVITY = (Perturbation(), Perturbation(tip_bias_z=0.005), Perturbation(tip_bias_z=0.01),
+               Perturbation(joint_noise=0.005), Perturbation(joint_noise=0.01),
+               Perturbation(joint_noise=0.02))
+
+
+def perturb_labels(labels: jax.Array, keys: jax.Array, joint_noise, tip_bias_z, space,
+                   ik_iterations: int = 12) -> jax.Array:
+  """Adds a tip bias in z and joint noise to plan-level labels float[B, N, dim]; pure.
+
+  joint_noise and tip_bias_z may be traced scalars (one program for all values).
+  Joint spaces: the biased target is IK(fk(q) + (0, 0, bias)) top-down at
+  `oracle.TOOL_YAW`, warm-started at q (q itself where the bias is 0), then
+  noise N(0, joint_noise^2) from fold_in(key_b, NOISE_SALT) on the 6 joints.
+  "tip": the bias is added to z; joint noise does not apply (ValueError when
+  it is a Python number > 0).
+  """
+  from unipi_jax.envs import oracle, robot
+  if space.is_tip:
+    if isinstance(joint_noise, (int, float)) and joint_noise > 0:
+      raise ValueError(f"joint_noise={joint_noise}: joint noise needs a joint action space, "
+                       f"not {space.name!r}")
+    return labels.at[..., 2].add(jnp.asarray(tip_bias_z, labels.dtype))
+  b, n = labels.shape[:2]
+  q = labels[..., :6]
+  rot = robot.top_down_rot(jnp.float32(oracle.TOOL_YAW))
+  dz = jnp.asarray(tip_bias_z, jnp.float32)
+
+  def bias_one(qi):
+    tip, _ = robot.fk(qi)
+    return robot.ik(tip + jnp.stack([0.0, 0.0, dz]), rot, qi, iterations=ik_iterations)
+
+  biased = jax.vmap(bias_one)(q.reshape(-1, 6).astype(jnp.float32)).reshape(q.shape)
+  q = jnp.where(dz != 0, biased.astype(q.dtype), q)
+  noise = jax.vmap(lambda k: jax.random.normal(jax.random.fold_in(k, NOISE_SALT), (n, 6)))(keys)
+  q = q + jnp.asarray(joint_noise, q.dtype) * noise.astype(q.dtype)
+  return jnp.concatenate([q, labels[..., 6:]], axis=-1)
+
+
+def demo_labels(controls: jax.Array, frame_stride: int, action_offset: int, num_actions: int):
+  """Plan-level demo actions float[B, num_actions, 7]: control step k * stride + offset."""
+  return controls[:, action_offset::frame_stride][:, :num_actions]
+
+
+def replay_episodes(env, goal: jax.Array, keys: jax.Array, joint_noise=0.0, tip_bias_z=0.0, *,
+                    num_actions: int, execution, action_offset: int, oracle_action: Callable,
+                    render: bool = True) -> rollout_lib.Rollout:
+  """B episodes replaying the demos' plan-level labels through the executor; pure.
+
+  The oracle runs from the reset of each scene (`env.reset(key, goal)`, as the
+  demos do) for num_actions * frame_stride control steps; its actions at steps
+  k * frame_stride + action_offset are the labels the IDM is trained on, turned
+  into `execution.action_space` targets, perturbed (`perturb_labels`) and
+  executed open-loop from the same reset. With `render`, frames (x0 then one
+  per plan action) and the oracle's video (as `plans`) are recorded for GIFs;
+  without, both have no frames (the rung's physics only).
+  """
+  from unipi_jax.planning import planner as planner_lib
+  from unipi_jax.planning import policy as policy_lib
+  stride = int(execution.frame_stride)
+  if not 0 <= action_offset < stride:
+    raise ValueError(f"action_offset={action_offset}; expected 0 <= offset < frame_stride={stride}")
+  steps = num_actions * stride
+  states = jax.vmap(env.reset)(keys, goal)
+  h, w = env.config.height, env.config.width
+  if render:
+    ref = rollout_lib.oracle_episodes(env, goal, keys, num_steps=steps, frame_stride=stride,
+                                      oracle_action=oracle_action)
+    controls, video = ref.controls, ref.frames
+  else:
+    def control(st, _):
+      a = jax.vmap(oracle_action)(st)
+      return jax.vmap(env.step)(st, a), a
+    _, acts = jax.lax.scan(control, states, None, length=steps)
+    controls, video = jnp.swapaxes(acts, 0, 1), jnp.zeros((goal.shape[0], 0, h, w, 3), jnp.uint8)
+  space = execution.space
+  labels = space.labels(demo_labels(controls, stride, action_offset, num_actions))
+  labels = perturb_labels(labels, keys, joint_noise, tip_bias_z, space)
+  observe = rollout_lib._observe(env) if render else (lambda st: jnp.zeros((goal.shape[0], 0)))
+  final, _, frames, sent = policy_lib.execute_actions(
+      jax.vmap(env.step), states, jax.vmap(env.arm_qpos)(states), labels, execution, observe)
+  if render:
+    frames = jnp.concatenate([video[:, :1], planner_lib.to_uint8_frames(frames)], axis=1)
+    plans = video[:, None, 1:]
+  else:
+    frames = plans = jnp.zeros((goal.shape[0], 0, h, w, 3), jnp.uint8)
+    plans = plans[:, None]
+  return rollout_lib.Rollout(success=jax.vmap(env.success)(final), goal=goal, frames=frames,
+                             plans=plans, controls=sent,
+                             progress=rollout_lib.final_progress(env, final))
+
+
+def replay_episode_fn(env, execution, action_offset: int, num_actions: int,
+                      render: bool = True) -> rollout_lib.BoundJit:
+  """jit((noise, bias, goal, keys) -> Rollout), noise = bias = 0 bound (a BoundJit).
+
+  `with_perturbation(fn, p)` rebinds the noise and bias; the program is the same
+  for every perturbation (they are array arguments).
+  """
+  from unipi_jax.envs import oracle
+  execution = execution.validate()
+  if num_actions * execution.frame_stride > env.config.episode_length:
+    raise ValueError(f"num_actions={num_actions} x frame_stride={execution.frame_stride} exceeds "
+                     f"episode_length={env.config.episode_length}")
+  if not 0 <= action_offset < execution.frame_stride:
+    raise ValueError(f"action_offset={action_offset}; expected 0 <= offset < "
+                     f"frame_stride={execution.frame_stride}")
+  getattr(env, "renderer", None)   # build the renderer outside any trace
+  fn = jax.jit(lambda noise, bias, goal, keys: replay_episodes(
+      env, goal, keys, noise, bias, num_actions=num_actions, execution=execution,
+      action_offset=action_offset, oracle_action=lambda st: oracle.oracle_action(env, st),
+      render=render))
+  return rollout_lib.BoundJit(fn, (jnp.float32(0.0), jnp.float32(0.0)))
+
+
+def with_perturbation(fn: rollout_lib.BoundJit, p: Perturbation) -> rollout_lib.BoundJit:
+  if p.joint_noise < 0:
+    raise ValueError(f"joint_noise={p.joint_noise}; expected >= 0")
+  return rollout_lib.BoundJit(fn.fn, (jnp.float32(p.joint_noise), jnp.float32(p.tip_bias_z)))
+
+
+# ---- host-side summaries ------------------------------------------------------
+
+def progress_rates(progress: np.ndarray, stages: Sequence[str]) -> dict:
+  """{stage: fraction of episodes that reached it} from bool[N, K] flags (K = len(stages))."""
+  progress = np.asarray(progress, bool)
+  if progress.ndim != 2 or progress.shape[1] != len(stages):
+    raise ValueError(f"progress has shape {progress.shape}; expected [N, {len(stages)}] "
+                     f"for stages {tuple(stages)}")
+  return {s: float(progress[:, i].mean()) if len(progress) else float("nan")
+          for i, s in enumerate(stages)}
+
+
+def _run(fn, split, name, episodes, batch, seed):
+  goals = rollout_lib.sample_goals(rollout_lib.split_goals(split, name), episodes, seed)
+  return rollout_lib.run_batches(fn, goals, batch, seed)
+
+
+def _split_seed(seed, i):
+  return seed + 1000 * i   # runner.evaluate's per-split seeds: the same scenes
+
+
+def sensitivity_table(rows: list, splits: Sequence[str]) -> str:
+  head = "| error | " + " | ".join(splits) + " |"
+  lines = [head, "|---|" + "---|" * len(splits)]
+  for r in rows:
+    cells = [f"{100 * r['success'][s]:.1f}" if r["success"].get(s) is not None else "n/a"
+             for s in splits]
+    lines.append(f"| {r['perturbation']} | " + " | ".join(cells) + " |")
+  return "\n".join(lines)
+
+
+def bar_chart_png(labels: Sequence[str], values: Sequence[float], path: str, *,
+                  height: int = 200, bar: int = 28, gap: int = 12) -> np.ndarray:
+  """Writes a bar chart of values in [0, 1] as a PNG (numpy + imageio only); returns the image.
+
+  One bar per value, left to right in order, round(v * (height - 1)) px tall
+  above a black axis row, with grey grid lines at 0.25 steps; the
+  bar of label i is coloured by its kind (grey: none, blue: tip bias, orange:
+  joint noise). Labels are not drawn (no font): the Markdown table beside the
+  PNG names the bars in the same order.
+  """
+  import imageio.v2 as imageio
+  values = np.clip(np.nan_to_num(np.asarray(values, float)), 0.0, 1.0)
+  n = len(values)
+  width = gap + n * (bar + gap)
+  img = np.full((height + 2 * gap, width, 3), 255, np.uint8)
+  top = gap
+  for k in range(5):   # grid at 0, 0.25, ..., 1
+    y = top + int(round((1 - k / 4) * (height - 1)))
+    img[y, :] = (200, 200, 200)
+  colours = {"none": (110, 110, 110), "tip": (40, 100, 200), "joint": (230, 130, 30)}
+  for i, (label, v) in enumerate(zip(labels, values)):
+    kind = "tip" if label.startswith("tip") else "joint" if label.startswith("joint") else "none"
+    x0 = gap + i * (bar + gap)
+    y0 = top + int(round((1 - v) * (height - 1)))
+    img[y0:top + height, x0:x0 + bar] = colours[kind]
+  img[top + height - 1, :] = 0
+  buf = _png_bytes(imageio, img)
+  report.atomic_write_bytes(path, buf)
+  return img
+
+
+def _png_bytes(imageio, img):
+  import io
+  out = io.BytesIO()
+  imageio.imwrite(out, img, format="png")
+  return out.getvalue()
+
+
+def write_row(workdir: str, rung: str, row: dict) -> str:
+  """Writes `<workdir>/ladder/<rung>.json` (strict JSON, atomic); returns the path."""
+  out = os.path.join(workdir, LADDER_DIR)
+  os.makedirs(out, exist_ok=True)
+  path = os.path.join(out, f"{rung}.json")
+  report.write_json(path, dict(row, rung=rung))
+  return path
+
+
+def report_lines(workdir: str) -> list:
+  """The one-line summaries of the rungs written under `<workdir>/ladder`, in RUNGS order."""
+  lines = []
+  for rung in RUNGS:
+    path = os.path.join(workdir, LADDER_DIR, f"{rung}.json")
+    if os.path.exists(path):
+      with open(path) as f:
+        lines.append(f"- {rung}: {json.load(f)['line']}")
+  return lines
+
+
+def report_section(workdir: str) -> Optional[str]:
+  """'## Diagnostic ladder' and one line per rung written, or None if there is none."""
+  lines = report_lines(workdir)
+  return "\n".join(["## Diagnostic ladder", ""] + lines) if lines else None
+
+
+# ---- rungs on a workdir ---------------------------------------------------------
+
+def _workdir_env(workdir, dirs):
+  from unipi_jax.eval import runner
+  paths = runner._workdir_paths(workdir, dirs)
+  return paths, runner.env_from_dataset(paths[runner.DATA])
+
+
+def _idm_config(paths):
+  """The IDM run's config, or None where the workdir has no IDM run yet."""
+  from unipi_jax.eval import runner
+  from unipi_jax.training import checkpoint
+  d = paths[runner.IDM]
+  if not os.path.exists(os.path.join(d, checkpoint.CONFIG_FILE)):
+    return None
+  return checkpoint.read_config(d)
+
+
+def replay_setup(workdir: str, *, frame_stride: Optional[int] = None,
+                 action_offset: Optional[int] = None, action_space: Optional[str] = None,
+                 dirs: Optional[dict] = None, render: bool = True):
+  """(env, episode fn, settings) of the replay on `workdir`'s environment.
+
+  frame_stride, action_offset and the action space default to the workdir's IDM
+  run (its frame_gap, action_offset, action space), else 4, stride - 1 and the
+  joint-space action the demos store.
+  """
+  from unipi_jax.planning import policy as policy_lib
+  paths, env = _workdir_env(workdir, dirs)
+  cfg = _idm_config(paths)
+  key = (_manifest_text(paths), frame_stride, action_offset, action_space, render,
+         None if cfg is None else cfg.to_json())
+  if key in _REPLAY_CACHE:   # one program for the replay and every perturbation
+    return _REPLAY_CACHE[key]
+  if cfg is not None:
+    frame_stride = frame_stride or int(cfg.idm.frame_gap)
+    action_offset = int(cfg.idm.action_offset) if action_offset is None else action_offset
+    if action_space is None:
+      from unipi_jax.planning import actions as actions_lib
+      action_space = actions_lib.space_of_config(cfg).name
+  frame_stride = frame_stride or 4
+  action_offset = frame_stride - 1 if action_offset is None else action_offset
+  execution = policy_lib.ExecutionConfig(frame_stride=frame_stride)
+  if action_space is not None:
+    execution = dataclasses.replace(execution, action_space=action_space)
+  execution = execution.validate()
+  n = -(-env.config.episode_length // frame_stride)
+  fn = replay_episode_fn(env, execution, action_offset, n, render=render)
+  settings = {"frame_stride": frame_stride, "action_offset": action_offset,
+              "action_space": execution.action_space, "plan_actions": n,
+              "execution": str(execution)}
+  _REPLAY_CACHE[key] = (env, fn, settings)
+  return env, fn, settings
+
+
+_REPLAY_CACHE: dict = {}
+
+
+def _manifest_text(paths):
+  from unipi_jax.data import store
+  from unipi_jax.eval import runner
+  with open(os.path.join(paths[runner.DATA], store.MANIFEST)) as f:
+    return f.read()
+
+
+def rung_replay(workdir: str, *, episodes: int = 256, batch_size: int = 64, seed: int = 0,
+                splits=("seen", "novel"), dirs=None, **kw) -> dict:
+  """Rung a: success of the replayed demo labels per split, with the failure breakdown."""
+  env, fn, settings = replay_setup(workdir, dirs=dirs, render=False, **kw)
+  stages = tuple(getattr(env, "PROGRESS_STAGES", ()))
+  success, breakdown, t0 = {}, {}, time.perf_counter()
+  for i, name in enumerate(splits):
+    out = _run(fn, env.split, name, episodes, batch_size, _split_seed(seed, i))
+    success[name] = float(out.success.mean())
+    if stages:
+      breakdown[name] = progress_rates(out.progress, stages)
+  cells = ", ".join(f"{k} {100 * v:.1f}%" for k, v in success.items())
+  row = {"success": success, "progress": breakdown, "episodes_per_split": episodes,
+         "seed": seed, "settings": settings, "seconds": time.perf_counter() - t0,
+         "backend": jax.default_backend(),
+         "line": f"perfect-label replay success ({episodes} scenes per split): {cells}"}
+  write_row(workdir, "replay", row)
+  return row
+
+
+def rung_sensitivity(workdir: str, *, episodes: int = 256, batch_size: int = 64, seed: int = 0,
+                     splits=("seen", "novel"), perturbations=SENSITIVITY, dirs=None, **kw) -> dict:
+  """Rung b: replay success under each perturbation; table (Markdown) and PNG bar chart."""
+  env, fn, settings = replay_setup(workdir, dirs=dirs, render=False, **kw)
+  space_is_tip = settings["action_space"] == "tip"
+  rows, t0 = [], time.perf_counter()
+  for p in perturbations:
+    if p.joint_noise and space_is_tip:
+      rows.append({"perturbation": p.name, **dataclasses.asdict(p), "success": {},
+                   "note": "joint noise does not apply to tip-space actions"})
+      continue
+    pfn = with_perturbation(fn, p)
+    success, breakdown = {}, {}
+    for i, name in enumerate(splits):
+      out = _run(pfn, env.split, name, episodes, batch_size, _split_seed(seed, i))
+      success[name] = float(out.success.mean())
+      if out.progress.shape[1]:
+        breakdown[name] = progress_rates(out.progress, env.PROGRESS_STAGES)
+    rows.append({"perturbation": p.name, **dataclasses.asdict(p), "success": success,
+                 "progress": breakdown})
+  out_dir = os.path.join(workdir, LADDER_DIR)
+  os.makedirs(out_dir, exist_ok=True)
+  table = sensitivity_table(rows, splits)
+  mean = [np.mean(list(r["success"].values())) if r["success"] else 0.0 for r in rows]
+  png = os.path.join(out_dir, "sensitivity.png")
+  bar_chart_png([r["perturbation"] for r in rows], mean, png)
+  report.atomic_write_bytes(os.path.join(out_dir, "sensitivity.md"), (
+      f"# Replay success (%) under label errors ({episodes} scenes per split)\n\n{table}\n\n"
+      f"![replay success per error, mean of the splits, in table order](sensitivity.png)\n"
+  ).encode())
+  cells = ", ".join(f"{r['perturbation']} {100 * m:.0f}%" for r, m in zip(rows, mean))
+  row = {"rows": rows, "table_markdown": table, "png": "sensitivity.png",
+         "episodes_per_split": episodes, "seed": seed, "settings": settings,
+         "seconds": time.perf_counter() - t0, "backend": jax.default_backend(),
+         "line": f"replay under label errors (mean of splits): {cells} (ladder/sensitivity.md)"}
+  write_row(workdir, "sensitivity", row)
+  return row
+
+
+# ---- rung c: the inverse dynamics alone ----------------------------------------
+
+def idm_probe(env, idm_apply: Callable, idm_params, goal, keys, *, num_actions: int, execution,
+              action_offset: int, oracle_action: Callable):
+  """The IDM's outputs on the oracle's video of fresh scenes; pure.
+
+  Returns (predicted targets float[B, N, dim] from the frame pairs (x_{k s},
+  x_{(k+1) s}), the demo actions they should match float[B, N, 7] (control step
+  k s + action_offset, see `label_steps`)).
+  """
+  from unipi_jax.planning import planner as planner_lib
+  from unipi_jax.planning import policy as policy_lib
+  stride = int(execution.frame_stride)
+  ref = rollout_lib.oracle_episodes(env, goal, keys, num_steps=num_actions * stride,
+                                    frame_stride=stride, oracle_action=oracle_action)
+  video = planner_lib.to_model_frames(ref.frames)
+  pred = policy_lib.infer_actions(idm_apply, idm_params, video[:, 0], video[:, 1:])
+  return pred, demo_labels(ref.controls, stride, action_offset, num_actions)
+
+
+def label_steps(num_actions: int, frame_stride: int, action_offset: int) -> np.ndarray:
+  """int[N]: the control step of each plan-level label (k * stride + offset)."""
+  return np.arange(num_actions) * frame_stride + action_offset
+
+
+def idm_metrics(pred: np.ndarray, demo: np.ndarray, steps: np.ndarray, space) -> dict:
+  """Tip error (cm) overall and per oracle phase; suction accuracy overall and on switches.
+
+  pred float[B, N, dim] decoded targets, demo float[B, N, 7], steps int[N]
+  (the labels' control steps, for `oracle.phase_at`). A switch frame is a label
+  whose suction differs from the previous label's of the same episode.
+  """
+  from unipi_jax.envs import oracle
+  from unipi_jax.planning import actions as actions_lib
+  err = np.asarray(actions_lib.tip_error_cm(jnp.asarray(pred), jnp.asarray(demo), space))
+  correct = np.asarray(actions_lib.suction_correct(jnp.asarray(pred), jnp.asarray(demo)))
+  switch = np.asarray(actions_lib.suction_switches(jnp.asarray(demo[..., 6])))
+  phase = np.asarray(oracle.phase_at(jnp.asarray(steps))[0])
+  beyond = np.asarray(steps) >= oracle.SCHEDULE_LENGTH   # the oracle's no-op padding
+  per_phase = {}
+  for i, (name, *_rest) in enumerate(oracle.PHASES):
+    sel = (phase == i) & ~beyond
+    if sel.any():
+      per_phase[name] = {"tip_error_cm": float(err[:, sel].mean()), "labels": int(sel.sum() * len(err))}
+  if beyond.any():
+    per_phase["after_schedule"] = {"tip_error_cm": float(err[:, beyond].mean()),
+                                   "labels": int(beyond.sum() * len(err))}
+  return {"tip_error_cm": float(err.mean()), "tip_error_cm_median": float(np.median(err)),
+          "per_phase": per_phase, "suction_accuracy": float(correct.mean()),
+          "suction_switch_accuracy": float(correct[switch].mean()) if switch.any() else None,
+          "suction_switches": int(switch.sum())}
+
+
+def rung_idm(workdir: str, *, episodes: int = 256, batch_size: int = 64, seed: int = 0,
+             splits=("seen", "novel"), dirs=None, idm_oracle_episodes: Optional[int] = None) -> dict:
+  """Rung c: tip error per phase and suction accuracy on fresh scenes, plus idm_oracle success."""
+  from unipi_jax.envs import oracle
+  from unipi_jax.eval import runner
+  from unipi_jax.eval import agent as agent_lib
+  from unipi_jax.planning import actions as actions_lib
+  paths, env = _workdir_env(workdir, dirs)
+  idm = agent_lib.load_model(paths[runner.IDM], (env.config.height, env.config.width, 3))
+  if idm.config.kind != "idm":
+    raise ValueError(f"{paths[runner.IDM]} is a {idm.config.kind!r} run; expected an inverse "
+                     "dynamics run")
+  space = actions_lib.space_of_config(idm.config)
+  execution = agent_lib.idm_execution(idm)
+  n = runner.default_num_actions(env, execution.frame_stride)
+  offset = int(idm.config.idm.action_offset)
+  getattr(env, "renderer", None)
+  idm_apply = rollout_lib.idm_pair_apply(idm.module, execution.action_space)
+  fn = rollout_lib.BoundJit(jax.jit(lambda p, goal, keys: idm_probe(
+      env, idm_apply, p, goal, keys, num_actions=n, execution=execution, action_offset=offset,
+      oracle_action=lambda st: oracle.oracle_action(env, st))), (idm.params,))
+  t0, per_split = time.perf_counter(), {}
+  for i, name in enumerate(splits):
+    pred, demo = _run(fn, env.split, name, episodes, batch_size, _split_seed(seed, i))
+    per_split[name] = idm_metrics(pred, demo, label_steps(n, execution.frame_stride, offset),
+                                  space)
+  ev = runner.evaluate_workdir(
+      workdir, policy="idm_oracle", episodes=idm_oracle_episodes or episodes,
+      batch_size=batch_size, seed=seed, splits=tuple(splits), max_videos=0, dirs=dirs,
+      out_dir=os.path.join(workdir, LADDER_DIR, "idm_oracle"))
+  success = {s: ev["table"][s]["all"]["mean"] / 100.0 if "all" in ev["table"].get(s, {}) else None
+             for s in splits}
+  cells = ", ".join(f"{s} {m['tip_error_cm']:.2f} cm / switch suction "
+                    f"{_pct(m['suction_switch_accuracy'])} / idm_oracle {_pct(success[s])}"
+                    for s, m in per_split.items())
+  row = {"metrics": per_split, "idm_oracle_success": success, "action_space": space.name,
+         "episodes_per_split": episodes, "seed": seed, "idm_step": idm.step,
+         "seconds": time.perf_counter() - t0, "backend": jax.default_backend(),
+         "line": f"IDM alone (fresh scenes): tip error {cells}"}
+  write_row(workdir, "idm", row)
+  return row
+
+
+def _pct(x):
+  return "n/a" if x is None else f"{100 * x:.1f}%"
+
+
+# ---- rung d: the planner alone ----------------------------------------------------
+
+def plan_quality(plans: np.ndarray, oracle_video: np.ndarray, x0: np.ndarray,
+                 block_mask: np.ndarray, threshold: int = CHANGE_THRESHOLD) -> dict:
+  """Plan-quality figures of uint8 plans [B, T, H, W, 3] against the oracle's video.
+
+  Args:
+    plans: the sampled plans (frame i at control step (i + 1) * stride).
+    oracle_video: the oracle's frames at the same times, uint8[B, T, H, W, 3].
+    x0: the first frames, uint8[B, H, W, 3].
+    block_mask: bool[B, H, W], the pixels of the oracle's block in x0.
+    threshold: a pixel changes when some channel differs by more than this.
+
+  Returns: "psnr_changed" (dB, over the pixels where the oracle's video differs
+  from x0 in some frame, pooled per episode then averaged), "psnr_all" (every
+  pixel), "changed_fraction" (of pixels), and "goal_block_moved" (fraction of
+  plans whose last frame differs from x0 on more than half of the block's pixels).
+  """
+  plans, ref = np.asarray(plans, np.float32), np.asarray(oracle_video, np.float32)
+  x0f = np.asarray(x0, np.float32)
+  if plans.shape != ref.shape or plans.shape[0] != x0f.shape[0]:
+    raise ValueError(f"plans {plans.shape}, oracle video {ref.shape}, x0 {x0f.shape}: expected "
+                     "[B, T, H, W, 3] twice and [B, H, W, 3]")
+  changed = (np.abs(ref - x0f[:, None]).max(-1) > threshold).any(1)        # [B, H, W]
+  se = np.square(plans - ref).mean(-1)                                        # [B, T, H, W]
+
+  def psnr(mse):
+    return float(np.mean(10 * np.log10(255.0 ** 2 / np.maximum(mse, 1e-10))))
+
+  m = changed[:, None].astype(np.float32)
+  mse_changed = (se * m).sum((1, 2, 3)) / np.maximum(m.sum((1, 2, 3)) * plans.shape[1], 1)
+  has = changed.any((1, 2))
+  moved_px = np.abs(plans[:, -1] - x0f).max(-1) > threshold                 # [B, H, W]
+  mask = np.asarray(block_mask, bool)
+  frac = (moved_px & mask).sum((1, 2)) / np.maximum(mask.sum((1, 2)), 1)
+  return {"psnr_changed": psnr(mse_changed[has]) if has.any() else None,
+          "psnr_all": psnr(se.mean((1, 2, 3))), "changed_fraction": float(changed.mean()),
+          "goal_block_moved": float(np.mean((frac > 0.5) & (mask.sum((1, 2)) > 0)))}
+
+
+def block_pixels(env, states) -> jax.Array:
+  """bool[B, H, W]: the pixels of the oracle's block (`state.task.pick_block`) in the render."""
+  seg = jax.vmap(lambda s: env.render_output(s).seg)(states)
+  geoms = jnp.asarray(env.scene.block_geom, jnp.int32)
+  if hasattr(states.task, "pick_block"):
+    gid = geoms[states.task.pick_block]
+    return seg == gid[:, None, None]
+  return jnp.isin(seg, geoms)   # any block, where the env names no picked block
+
+
+def planner_probe(env, agent, params, goal, keys, text, tsr_text, *, oracle_action: Callable):
+  """(plans uint8[B, T, H, W, 3], oracle video at the plan times, x0, block mask); pure."""
+  from unipi_jax.planning import planner as planner_lib
+  stride = agent.planner.frame_stride
+  horizon = agent.planner.horizon
+  ref = rollout_lib.oracle_episodes(env, goal, keys, num_steps=horizon * stride,
+                                    frame_stride=stride, oracle_action=oracle_action)
+  states = jax.vmap(env.reset)(keys, goal)
+  x0 = ref.frames[:, 0]
+  r_plan = jax.random.fold_in(keys[0], 1 << 20)   # as rollout.unipi_episodes
+  plan = planner_lib.sample_plan(params["coarse"], params.get("tsr"),
+                                 planner_lib.to_model_frames(x0), text, r_plan,
+                                 models=agent.planner, coarse=agent.coarse, tsr=agent.tsr,
+                                 tsr_text=tsr_text)
+  return planner_lib.to_uint8_frames(plan), ref.frames[:, 1:], x0, block_pixels(env, states)
+
+
+def rung_planner(workdir: str, *, episodes: int = 64, batch_size: int = 16, seed: int = 0,
+                 splits=("seen", "novel"), dirs=None, coarse_sampling=None, tsr_sampling=None,
+                 use_tsr: bool = True) -> dict:
+  """Rung d: plan quality against the oracle's video from the same reset."""
+  from unipi_jax.envs import oracle
+  from unipi_jax.eval import runner
+  paths, env = _workdir_env(workdir, dirs)
+  _, encode, models, agent, _ = runner._unipi(
+      paths, env, coarse_sampling=coarse_sampling, tsr_sampling=tsr_sampling, execution=None,
+      num_actions=None, use_tsr=use_tsr)
+  params = {"coarse": models["planner"].params,
+            "tsr": models["tsr"].params if models["tsr"] else None}
+  getattr(env, "renderer", None)
+  fn = rollout_lib.BoundJit(jax.jit(lambda p, goal, keys, text, tsr_text: planner_probe(
+      env, agent, p, goal, keys, text, tsr_text,
+      oracle_action=lambda st: oracle.oracle_action(env, st))), (params,))
+  t0, per_split = time.perf_counter(), {}
+  for i, name in enumerate(splits):
+    s = _split_seed(seed, i)
+    goals = rollout_lib.sample_goals(rollout_lib.split_goals(env.split, name), episodes, s)
+    plans, ref, x0, mask = rollout_lib.run_batches(fn, goals, batch_size, s, encode)
+    per_split[name] = plan_quality(plans, ref, x0, mask)
+  cells = ", ".join(f"{s} PSNR(changed) {_db(m['psnr_changed'])}, block moves "
+                    f"{100 * m['goal_block_moved']:.0f}%" for s, m in per_split.items())
+  row = {"metrics": per_split, "episodes_per_split": episodes, "seed": seed,
+         "coarse_sampling": str(agent.coarse), "tsr_sampling": str(agent.tsr) if use_tsr else None,
+         "train_steps": {k: m.step for k, m in models.items() if m},
+         "seconds": time.perf_counter() - t0, "backend": jax.default_backend(),
+         "line": f"planner alone vs the oracle's video: {cells}"}
+  write_row(workdir, "planner", row)
+  return row
+
+
+def _db(x):
+  return "n/a" if x is None else f"{x:.1f} dB"
+
+
+def run_ladder(workdir: str, rungs=RUNGS, *, episodes: int = 256, batch_size: int = 64,
+               seed: int = 0, splits=("seen", "novel"), planner_episodes: Optional[int] = None,
+               dirs=None, coarse_sampling=None, tsr_sampling=None) -> dict:
+  """Runs the named rungs on `workdir`; returns {rung: row}. Unknown rungs: ValueError first."""
+  rungs = check_rungs(rungs)
+  if episodes < 1 or batch_size < 1:
+    raise ValueError(f"episodes={episodes}, batch_size={batch_size}; expected >= 1 each")
+  splits = tuple(splits)
+  out = {}
+  for rung in rungs:
+    common = dict(batch_size=batch_size, seed=seed, splits=splits, dirs=dirs)
+    if rung == "replay":
+      out[rung] = rung_replay(workdir, episodes=episodes, **common)
+    elif rung == "sensitivity":
+      out[rung] = rung_sensitivity(workdir, episodes=episodes, **common)
+    elif rung == "idm":
+      out[rung] = rung_idm(workdir, episodes=episodes, **common)
+    else:
+      out[rung] = rung_planner(workdir, episodes=planner_episodes or episodes,
+                               coarse_sampling=coarse_sampling, tsr_sampling=tsr_sampling,
+                               **common)
+    print(f"[ladder] {rung}: {out[rung]['line']}", flush=True)
+  return out
