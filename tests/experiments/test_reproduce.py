@@ -105,7 +105,7 @@ def test_data_process_gets_its_xla_flags(tmp_path, monkeypatch):
   envs = {}
 
   class FakeProcess:
-    def __init__(self, cmd, stdout, stderr, env):
+    def __init__(self, cmd, stdout, stderr, env, preexec_fn=None):
       envs[cmd[cmd.index("--stage") + 1]] = env
 
     def poll(self):
@@ -140,7 +140,7 @@ def test_failed_stage_terminates_optional_ones(tmp_path, monkeypatch):
   calls = []
 
   class FakeProcess:
-    def __init__(self, cmd, stdout, stderr, env):
+    def __init__(self, cmd, stdout, stderr, env, preexec_fn=None):
       self.kind, self.code = cmd[cmd.index("--stage") + 1], None
       if self.kind == "idm":
         self.code = 1                         # fails at once
