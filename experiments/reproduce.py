@@ -26,6 +26,7 @@ meaningful. "gpu" is a first real run on one accelerator (48x64, "small"
 U-Nets, the three models trained at once in separate processes).
 """
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -62,8 +63,33 @@ def _common(c):
       precompile=True,
       # diagnostic ladder rungs run after the evaluation (comma-separated subset of
       # unipi_jax.eval.ladder.RUNGS, "" for none), on ladder_episodes scenes per split
-      ladder="", ladder_episodes=256, ladder_batch=64, ladder_planner_episodes=64))
+      ladder="", ladder_episodes=256, ladder_batch=64, ladder_planner_episodes=64,
+      # > 0: also evaluate closed-loop (replan every this many plan actions) on the same
+      # scenes, reported beside the open-loop table (DIR/eval_unipi_closed)
+      closed_replan_every=0))
   return c
+
+
+# Paper Table 1, UniPi row (mean +- s.e., %): seen / novel x place / relation.
+PAPER_UNIPI = {"seen": {"place": (59.1, 2.5), "relation": (53.2, 2.0)},
+               "novel": {"place": (60.1, 3.9), "relation": (46.1, 3.0)}}
+
+
+def comparison_markdown(tables):
+  """Markdown: the paper's UniPi row beside each of our tables ({label: results["table"]})."""
+  cols = [(s, k) for s in ("seen", "novel") for k in ("place", "relation")]
+  head = "| | " + " | ".join(f"{k.capitalize()} {s}" for s, k in cols) + " |"
+  lines = [head, "|---" * (len(cols) + 1) + "|",
+           "| paper (UniPi, Table 1) | " + " | ".join(
+               f"{PAPER_UNIPI[s][k][0]:.1f} +- {PAPER_UNIPI[s][k][1]:.1f}" for s, k in cols) + " |"]
+  for label, table in tables.items():
+    cells = []
+    for s, k in cols:
+      cell = table.get(s, {}).get(k) or {}
+      cells.append(f"{cell['mean']:.1f} +- {cell['stderr']:.1f} (n={cell['episodes']})"
+                   if cell.get("mean") is not None else "-")
+    lines.append(f"| {label} | " + " | ".join(cells) + " |")
+  return "\n".join(lines)
 
 
 def quick_config():
@@ -80,17 +106,15 @@ def quick_config():
 
 
 def gpu_config():
-  """One H100: a first real run in about 10 minutes (48x64, "small" video U-Nets).
+  """One H100: the 10-minute run (48x64, a "small" planner, a "compact" temporal SR).
 
-  Sized from the H100 runs of this job (BUILD.md): data ~110 s (mostly the
-  compile); training ~415 s for 1500 planner + 400 TSR + 2000 IDM updates in
-  three processes at once (the four compiles together take ~170 s; a "small"
-  planner step at batch 64 is 86 ms alone, twice that while the TSR trains
-  beside it); evaluation ~45 s with its program compiled beside the training.
-  Planner 1200 and TSR 300 updates bring the total under 10 minutes; the IDM,
-  never the slowest, trains longer at a higher learning rate. The learning-rate
-  warm-up is cut to 100-200 updates to suit runs this short (the EMA decay warms
-  up on its own, see training.state.ema_decay_at).
+  Data ~110 s (mostly the compile), the three models trained at once in three
+  processes with the evaluation compiled beside them, then 200 fresh scenes per
+  cell, open loop. BUILD.md has the measured stage times behind these sizes.
+  The planner sees a quarter of its clips start mid-episode (so replanning is in
+  distribution) and weights the pixels that change 5x (the arm and the moved
+  block are a few percent of a frame). `gpu_long` resumes this run's workdir
+  with more updates.
   """
   c = _common(ml_collections.ConfigDict())
   c.variant = "gpu"
@@ -101,18 +125,33 @@ def gpu_config():
   # matmuls worth autotuning; its process compiles with autotuning off
   c.data.xla_flags = "--xla_gpu_autotune_level=0"
   train = {"log_every": 100, "checkpoint_every": 500, "sample_every": 0, "progress_bar": False}
-  small = {"name": "small"}
-  c.planner = {"train": dict(train, num_steps=1200, batch_size=64), "model": small,
-               "optim": {"warmup_steps": 100}}
-  c.tsr = {"train": dict(train, num_steps=300, batch_size=32), "model": small,
-           "optim": {"warmup_steps": 100}}
+  video = {"random_start": 0.25, "start_stride": 4}
+  c.planner = {"train": dict(train, num_steps=1400, batch_size=64), "model": {"name": "small"},
+               "optim": {"warmup_steps": 100}, "video": video,
+               "diffusion": {"change_weight": 4.0}}
+  c.tsr = {"train": dict(train, num_steps=1000, batch_size=32), "model": {"name": "compact"},
+           "optim": {"warmup_steps": 100}, "video": video, "diffusion": {"change_weight": 4.0}}
   c.idm = {"train": dict(train, num_steps=6000, checkpoint_every=2000), "idm": {"num_episodes": 0},
            "optim": {"warmup_steps": 200, "lr": 3e-4}}
-  c.eval.update(dict(episodes=64, batch=64, num_steps=32, tsr_num_steps=16, videos=4))
+  c.eval.update(dict(episodes=400, batch=100, num_steps=32, tsr_num_steps=16, videos=4))
   return c
 
 
-CONFIGS = {"quick": quick_config, "gpu": gpu_config}
+def gpu_long_config():
+  """The gpu run continued: same workdir, models and data, more updates, over up to three
+  commands with `--time_budget 570` (each stops at a checkpoint in time; the last one
+  evaluates open and closed loop and runs the diagnostic ladder)."""
+  c = gpu_config()
+  c.planner["train"]["num_steps"] = 6000
+  c.tsr["train"]["num_steps"] = 3000
+  c.idm["train"]["num_steps"] = 16000
+  c.eval_reserve_s = 240.0
+  c.eval.closed_replan_every = 5
+  c.eval.ladder = "replay,idm,planner"
+  return c
+
+
+CONFIGS = {"quick": quick_config, "gpu": gpu_config, "gpu_long": gpu_long_config}
 
 
 def get_config(name="quick"):
@@ -347,6 +386,13 @@ def stage_eval(c, workdir):
   finally:
     monitoring.unregister_event_duration_listener(listen)
   results["compile_s_saved_by_cache"] = float(sum(saved))
+  if c.eval.closed_replan_every > 0:
+    args = _eval_args(c)
+    args["execution"] = dataclasses.replace(args["execution"],
+                                            replan_every=int(c.eval.closed_replan_every))
+    closed = runner.evaluate_workdir(workdir, max_videos=c.eval.videos,
+                                     out_dir=os.path.join(workdir, "eval_unipi_closed"), **args)
+    results["closed_loop"] = {k: closed[k] for k in ("table", "settings", "markdown_table")}
   if c.eval.ladder:
     from unipi_jax.eval import ladder
     args = _eval_args(c)
@@ -395,7 +441,11 @@ def write_report(workdir, c, name, stages, seconds, results):
   timing += (f"; the evaluation loaded {results['compile_s_saved_by_cache']:.0f} s of compilation "
              "from the persistent cache")
   from unipi_jax.eval import ladder
-  table_md = results["markdown_table"]
+  tables = {"ours, open loop": results["table"]}
+  if "closed_loop" in results:
+    tables[f"ours, closed loop (replan every {c.eval.closed_replan_every})"] = (
+        results["closed_loop"]["table"])
+  table_md = results["markdown_table"] + "\n\n" + comparison_markdown(tables) + "\n"
   if results.get("breakdown_markdown"):
     table_md += "\n" + results["breakdown_markdown"]
   rungs = ladder.report_section(workdir)   # DIR/ladder/<rung>.json, when run
@@ -405,8 +455,8 @@ def write_report(workdir, c, name, stages, seconds, results):
   report_lib.write_json(os.path.join(workdir, REPORT_JSON), {
       "config_name": name, "config": json.loads(c.to_json()), "stages": stages,
       "seconds": seconds, "eval_compile_s_saved_by_cache": results["compile_s_saved_by_cache"],
-      "results": {k: results[k] for k in ("table", "settings", "episodes", "progress")
-                  if k in results},
+      "results": {k: results[k] for k in ("table", "settings", "episodes", "progress",
+                                          "closed_loop") if k in results},
       "ladder": ladder.report_lines(workdir)})
   return os.path.join(workdir, REPORT_MD)
 
