@@ -73,6 +73,7 @@ def planner_cfg(**train):
 
 def idm_cfg(**train):
   c = idm_config.get_config("tiny")
+  c.idm.action_space = "joints_raw"   # the raw 7-D action, what PairMLP outputs
   c.train.update(train)
   return c
 

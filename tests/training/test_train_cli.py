@@ -60,4 +60,5 @@ def test_cli_trains_and_resumes_idm(tmp_path, helpers):
   trained = load_trained(str(work))
   assert trained.step == 2 and trained.config.kind == "idm"
   pair = np.zeros((3, 2, 8, 8, 3), np.float32)
-  assert trained.predict_actions(pair).shape == (3, 7)
+  from unipi_jax.planning.actions import space_of_config
+  assert trained.predict_actions(pair).shape == (3, space_of_config(trained.config).dim)
