@@ -85,7 +85,8 @@ def idm_loss(params, batch, rng, *, model, config, augment=True):
   `idm.suction_weight`. With `augment`, the frames are augmented first
   (`training.augment`, settings `idm.augment`). Aux metrics: "action_mae" (of
   the network outputs against their targets), "tip_err_cm" (mean tool-tip error
-  by forward kinematics), "suction_acc".
+  by forward kinematics), "suction_acc". "action_mae" is over the regressed
+  channels (all 7 for "joints_raw", the normalised position otherwise).
   """
   from unipi_jax.planning import actions as actions_lib
   from unipi_jax.training import augment as augment_lib
@@ -100,7 +101,8 @@ def idm_loss(params, batch, rng, *, model, config, augment=True):
   demo = batch["action"].astype(jnp.float32)
   target = space.normalise(space.labels(demo))
   decoded = space.decode(pred)
-  aux = {"action_mae": jnp.mean(jnp.abs(pred - target)),
+  regressed = slice(None, -1) if space.suction_logit else slice(None)
+  aux = {"action_mae": jnp.mean(jnp.abs(pred[..., regressed] - target[..., regressed])),
          "tip_err_cm": jnp.mean(actions_lib.tip_error_cm(decoded, demo, space)),
          "suction_acc": jnp.mean(actions_lib.suction_correct(decoded, demo).astype(jnp.float32))}
   if not space.suction_logit:
