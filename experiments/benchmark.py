@@ -9,7 +9,7 @@ import importlib
 import json
 import sys
 
-SUITES = ("sampler", "envs", "models", "data", "train")
+SUITES = ("sampler", "envs", "models", "data", "train", "faults")
 
 
 def _print_table(rows):
