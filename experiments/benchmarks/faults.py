@@ -328,10 +328,55 @@ def scenario_orphans(e):
   while time.time() - t0 < 20 and not all(_gone(p) for p in pids):
     time.sleep(0.2)
   left = [p for p in pids if not _gone(p)]
-  return dict(scenario="kill -9 of reproduce's parent (4 stage processes)",
+  return dict(scenario="kill -9 of a parent of 4 processes started like reproduce's stages",
               expected="the stage processes die with it",
               observed=f"{4 - len(left)} of 4 gone within {time.time() - t0:.1f} s",
               ok=not left, lost=False)
+
+
+def _stage_pids(workdir):
+  """Pids of `reproduce --stage` processes of `workdir` (from /proc)."""
+  out = []
+  for pid in os.listdir("/proc"):
+    if not pid.isdigit():
+      continue
+    try:
+      with open(f"/proc/{pid}/cmdline", "rb") as f:
+        argv = f.read().split(b"\0")
+    except OSError:
+      continue
+    if b"--stage" in argv and workdir.encode() in argv and not _gone(int(pid)):
+      out.append(int(pid))
+  return out
+
+
+def scenario_reproduce_kill(e):
+  """The real main job with parallel_train, killed with -9 while its stage processes train."""
+  w = e.path("repro_kill")
+  parent = e.popen("experiments.reproduce", "--workdir", w, "--set", "parallel_train=true",
+                   "--set", "planner.train.num_steps=100000")
+  t0 = time.time()
+  pids = []
+  while time.time() - t0 < 900 and parent.poll() is None:
+    pids = _stage_pids(w)
+    if len(pids) >= 3 and os.path.exists(os.path.join(w, "planner.log")):
+      break
+    time.sleep(0.5)
+  time.sleep(3)
+  pids = _stage_pids(w)
+  parent.send_signal(signal.SIGKILL)
+  parent.wait()
+  t1 = time.time()
+  while time.time() - t1 < 20 and any(not _gone(p) for p in pids):
+    time.sleep(0.2)
+  left = [p for p in pids if not _gone(p)]
+  for p in left:
+    os.kill(p, signal.SIGKILL)
+  return dict(scenario="kill -9 of reproduce (parallel_train) while its stages train",
+              expected="its stage processes die with it",
+              observed=f"{len(pids) - len(left)} of {len(pids)} stage processes gone "
+                       f"{time.time() - t1:.1f} s after the kill",
+              ok=len(pids) >= 3 and not left, lost=False)
 
 
 def _gone(pid):
@@ -475,6 +520,7 @@ def main(args):
     add(scenario_locks(e))
     add(scenario_dataset_lock(e))
     add(scenario_orphans(e))
+    add(scenario_reproduce_kill(e))
     add(scenario_reproduce_rerun(e))
     add(scenario_nan_params(e))
     add(scenario_text_cond(e))
