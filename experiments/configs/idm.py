@@ -4,7 +4,8 @@ A.2 regresses the raw 7-D action (6 joint targets + contact) with MSE from a
 mean-pooled feature map (`idm.action_space="joints_raw"`, head "mean_pool": the
 variant without a name). The "gpu" and "tiny" variants, and so the main job,
 output the tool-tip target + a suction logit (`"tip"`, see
-unipi_jax.planning.actions) from a spatial-softmax head, on augmented frames.
+unipi_jax.planning.actions) from a "flatten" head (strided convolutions, then the
+whole map into the MLP), on augmented frames.
 
 Adam, lr 1e-4, global-norm clip 1, 10k warm-up steps; trained on a subset of
 the episodes (A.2: 20k videos; `idm.num_episodes`).
@@ -41,22 +42,22 @@ def get_config(arg=None):
   elif variant == "tiny":
     common.tiny(c)
   if variant:
-    _tip_spatial(c)
+    _tip_flatten(c)
   return c
 
 
-def _tip_spatial(c):
+def _tip_flatten(c):
   """The gpu / tiny (and so the main job's) IDM; the variant without a name keeps A.2.
 
   Chosen by measurement (BUILD.md, "inverse dynamics: action space and head"): the
-  tool-tip target with an IK executor and a spatial-softmax head. Runs whose
+  tool-tip target with an IK executor and the "flatten" head. Runs whose
   config.json predates these keys restore as "joints_raw" / "mean_pool".
   Frames are augmented like the planner's: photometric jitter, pixel noise, and
   half the frames blurred + noised ("looks generated"). No shifts: with a fixed
   camera the tip's pixel position is the label (1 px is 1-1.5 cm of table).
   """
   c.idm.action_space = "tip"
-  c.model.overrides.head = "spatial_softmax"
+  c.model.overrides.head = "flatten"
   c.idm.augment.brightness = 0.1
   c.idm.augment.contrast = 0.1
   c.idm.augment.noise = 0.02
