@@ -79,6 +79,8 @@ def main(argv=None):
       num_actions=a.num_actions or None, splits=splits,
       max_videos=a.videos, dirs=dirs, use_tsr=not a.no_tsr)
   print(results["markdown_table"])
+  if results.get("breakdown_markdown"):
+    print(results["breakdown_markdown"])
   print(json.dumps({"out": results["out_dir"]}))
   return results
 

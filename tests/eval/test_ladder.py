@@ -3,6 +3,8 @@ alone, the failure breakdown; unknown rungs and policies fail before any compile
 
 The environment is the one of tests/eval/test_oracle_harness.py (24x32, 3 blocks, 2 bowls);
 the workdir holds only its data manifest (and, for the IDM rung, an untrained IDM run).
+Times on a shared 2-core CPU (compiles included): replay of 32 scenes ~200 s, two
+sensitivity rows ~170 s, the IDM rung ~290 s, the planner probe ~140 s (marked slow).
 """
 import dataclasses
 import json
@@ -84,6 +86,7 @@ def replay(workdir):
   return ladder.rung_replay(workdir, episodes=SCENES, batch_size=SCENES, splits=("seen",), seed=3)
 
 
+@pytest.mark.slow
 def test_replay_of_the_demo_labels_solves_the_scenes(workdir, replay, env):
   with open(os.path.join(workdir, "ladder", "replay.json")) as f:
     row = json.load(f)
@@ -93,11 +96,12 @@ def test_replay_of_the_demo_labels_solves_the_scenes(workdir, replay, env):
   stages = env.PROGRESS_STAGES
   flags = row["progress"]["seen"]
   assert list(flags) == list(stages)
-  assert flags["success"] == pytest.approx(row["success"]["seen"])  # the last stage is success
+  assert flags["success"] >= row["success"]["seen"]   # held at some step >= held at the end
   assert flags["grasped"] >= flags["placed"] >= flags["success"] - 1e-9
   assert ladder.report_lines(workdir)[0].startswith("- replay: perfect-label replay success")
 
 
+@pytest.mark.slow
 def test_sensitivity_table_and_png(workdir, replay):
   # two of the six default errors (each is a full replay on the CPU); the program is the
   # replay's (cached: the errors are array arguments)
@@ -108,7 +112,8 @@ def test_sensitivity_table_and_png(workdir, replay):
   assert [r["perturbation"] for r in rows] == ["tip +10 mm (z)", "joint noise σ 0.02 rad"]
   assert list(rows[1]["progress"]["seen"]) == ["grasped", "painted", "regrasped", "placed",
                                                "success"]
-  assert rows[1]["progress"]["seen"]["success"] == pytest.approx(rows[1]["success"]["seen"])
+  # the flags accumulate: the goal held at some step at least as often as at the end
+  assert rows[1]["progress"]["seen"]["success"] >= rows[1]["success"]["seen"]
   md = open(os.path.join(workdir, "ladder", "sensitivity.md")).read()
   assert "| tip +10 mm (z) |" in md and "sensitivity.png" in md
   img = imageio.imread(os.path.join(workdir, "ladder", "sensitivity.png"))
@@ -212,6 +217,7 @@ def idm_run(workdir, env):
   return d
 
 
+@pytest.mark.slow
 def test_idm_rung_on_an_untrained_run(workdir, idm_run):
   row = ladder.rung_idm(workdir, episodes=4, batch_size=4, splits=("seen",), seed=3)
   m = row["metrics"]["seen"]
@@ -230,6 +236,7 @@ def test_idm_rung_on_an_untrained_run(workdir, idm_run):
       "paint_place", "seen", (24, 32), num_blocks=3, num_bowls=2).PROGRESS_STAGES)
 
 
+@pytest.mark.slow
 def test_planner_probe_with_a_frozen_stand_in(env):
   """A planner that predicts x0 for every frame (x0-prediction, no guidance): its plans never
   move the oracle's block, the block's pixels are found in the segmentation, and the plan
@@ -257,3 +264,30 @@ def test_planner_probe_with_a_frozen_stand_in(env):
   q = ladder.plan_quality(plans, ref, x0, mask)
   assert q["goal_block_moved"] == 0.0 and 0 < q["changed_fraction"] < 0.5
   assert q["psnr_all"] > q["psnr_changed"]
+
+
+def test_every_evaluation_writes_the_failure_breakdown(tmp_path):
+  """runner.evaluate with a fake policy whose episodes stop at known stages."""
+  from unipi_jax.envs import language
+  from unipi_jax.eval import rollout
+  stages = ("grasped", "painted", "regrasped", "placed", "success")
+
+  def fake(goal, keys):
+    b = goal.shape[0]
+    reached = np.arange(b) % 6                       # episode i reaches the first i % 6 stages
+    progress = np.arange(5)[None] < reached[:, None]
+    return rollout.Rollout(success=progress[:, -1], goal=np.asarray(goal),
+                           frames=np.zeros((b, 1, 2, 2, 3), np.uint8),
+                           plans=np.zeros((b, 0, 0, 2, 2, 3), np.uint8),
+                           controls=np.zeros((b, 4, 7), np.float32), progress=progress)
+
+  res = runner.evaluate(fake, language.make_split(0), str(tmp_path), episodes=12, batch_size=6,
+                        splits=("seen",), max_videos=0, bootstrap=0, stages=stages)
+  got = {k: v["mean"] for k, v in res["progress"]["seen"].items()}
+  # 12 episodes reach 0..5, 0..5 stages: stage k is reached by those with i % 6 > k
+  assert got == pytest.approx({s: 100 * (5 - k) / 6 for k, s in enumerate(stages)})
+  with open(tmp_path / runner.RESULTS_FILE) as f:
+    assert json.load(f)["progress"]["seen"]["placed"]["successes"] == 4   # i % 6 in {4, 5}
+  md = open(tmp_path / runner.REPORT_FILE).read()
+  assert "| split | grasped | painted | regrasped | placed | success |" in md
+  assert "| seen | 83.3 | 66.7 | 50.0 | 33.3 | 16.7 |" in md

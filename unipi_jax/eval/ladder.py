@@ -314,17 +314,18 @@ def _idm_config(paths):
 
 def replay_setup(workdir: str, *, frame_stride: Optional[int] = None,
                  action_offset: Optional[int] = None, action_space: Optional[str] = None,
-                 dirs: Optional[dict] = None, render: bool = True):
+                 dirs: Optional[dict] = None, render: bool = True,
+                 action_mode: str = "interpolate"):
   """(env, episode fn, settings) of the replay on `workdir`'s environment.
 
   frame_stride, action_offset and the action space default to the workdir's IDM
   run (its frame_gap, action_offset, action space), else 4, stride - 1 and the
-  joint-space action the demos store.
+  joint-space action the demos store. The executor is open-loop with `action_mode`.
   """
   from unipi_jax.planning import policy as policy_lib
   paths, env = _workdir_env(workdir, dirs)
   cfg = _idm_config(paths)
-  key = (_manifest_text(paths), frame_stride, action_offset, action_space, render,
+  key = (_manifest_text(paths), frame_stride, action_offset, action_space, render, action_mode,
          None if cfg is None else cfg.to_json())
   if key in _REPLAY_CACHE:   # one program for the replay and every perturbation
     return _REPLAY_CACHE[key]
@@ -336,7 +337,7 @@ def replay_setup(workdir: str, *, frame_stride: Optional[int] = None,
       action_space = actions_lib.space_of_config(cfg).name
   frame_stride = frame_stride or 4
   action_offset = frame_stride - 1 if action_offset is None else action_offset
-  execution = policy_lib.ExecutionConfig(frame_stride=frame_stride)
+  execution = policy_lib.ExecutionConfig(frame_stride=frame_stride, action_mode=action_mode)
   if action_space is not None:
     execution = dataclasses.replace(execution, action_space=action_space)
   execution = execution.validate()

@@ -125,7 +125,8 @@ def progress_breakdown(progress: dict, stages) -> dict:
 
 
 def breakdown_markdown(breakdown: dict, title: str = "Failure breakdown (% of episodes "
-                       "that reached each stage)") -> str:
+                       "that reached each stage at some step; the task table counts success "
+                       "at the episode's end)") -> str:
   """Markdown rendering of `progress_breakdown` (rows: splits, columns: stages in order)."""
   if not breakdown:
     return ""

@@ -253,7 +253,8 @@ def evaluate_workdir(workdir: str, *, policy: str = "unipi", episodes: int = 32,
                     stages=stages)
   if policy == "replay":
     from unipi_jax.eval import ladder
-    _, fn, replay_settings = ladder.replay_setup(workdir, dirs=dirs)
+    _, fn, replay_settings = ladder.replay_setup(
+        workdir, dirs=dirs, action_mode=(execution.action_mode if execution else "interpolate"))
     settings.update(replay_settings)
     return evaluate(fn, env.split, out_dir, episodes=episodes, batch_size=batch_size, seed=seed,
                     splits=splits, settings=settings, max_videos=max_videos, stages=stages,
@@ -298,7 +299,8 @@ def lower_workdir(workdir: str, *, policy: str = "unipi", episodes: int = 32,
     fn, encode = oracle_episode_fn(env), lambda g: {}
   elif policy == "replay":
     from unipi_jax.eval import ladder
-    fn, encode = ladder.replay_setup(workdir, dirs=dirs)[1], lambda g: {}
+    fn, encode = ladder.replay_setup(workdir, dirs=dirs, action_mode=(
+        execution.action_mode if execution else "interpolate"))[1], lambda g: {}
   elif policy == "idm_oracle":
     fn, encode = _idm_oracle(paths, env, execution=execution, num_actions=num_actions,
                              abstract=abstract)[0], lambda g: {}
