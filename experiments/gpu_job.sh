@@ -29,7 +29,7 @@ if [ $# -gt 0 ]; then
   ( "$@" ) > "$OUT/extra.log" 2>&1 &
   EXTRA=$!
 fi
-python3 -m experiments.reproduce --workdir "$WORKDIR" --config "$CONFIG" --time_budget "$BUDGET" \
+python3 -m experiments.reproduce --workdir "$WORKDIR" --config "$CONFIG" --time_budget "$BUDGET" ${REPRODUCE_ARGS:-} \
   2>&1 | tee "$OUT/job.log"
 RC=${PIPESTATUS[0]}
 [ -n "${EXTRA:-}" ] && wait "$EXTRA"

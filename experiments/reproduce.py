@@ -65,8 +65,9 @@ def _common(c):
       # unipi_jax.eval.ladder.RUNGS, "" for none), on ladder_episodes scenes per split
       ladder="", ladder_episodes=256, ladder_batch=64, ladder_planner_episodes=64,
       # > 0: also evaluate closed-loop (replan every this many plan actions) on the same
-      # scenes, reported beside the open-loop table (DIR/eval_unipi_closed)
-      closed_replan_every=0))
+      # scenes (the first closed_episodes of them when > 0), reported beside the
+      # open-loop table (DIR/eval_unipi_closed)
+      closed_replan_every=0, closed_episodes=0))
   return c
 
 
@@ -138,16 +139,19 @@ def gpu_config():
 
 
 def gpu_long_config():
-  """The gpu run continued: same workdir, models and data, more updates, over up to three
-  commands with `--time_budget 570` (each stops at a checkpoint in time; the last one
-  evaluates open and closed loop and runs the diagnostic ladder)."""
+  """The gpu run continued: same workdir, models and data, more updates, in one more
+  command of 10 minutes: `--time_budget 540 --evaluate_paused` stops training in time
+  to evaluate open and closed loop and to run the diagnostic ladder (the report gives
+  the updates each model reached). Without --evaluate_paused, commands resume until the
+  budgets below are reached."""
   c = gpu_config()
   c.planner["train"]["num_steps"] = 6000
-  c.tsr["train"]["num_steps"] = 3000
-  c.idm["train"]["num_steps"] = 16000
-  c.eval_reserve_s = 240.0
+  c.tsr["train"]["num_steps"] = 4000
+  c.idm["train"]["num_steps"] = 20000
+  c.eval_reserve_s = 230.0
   c.eval.closed_replan_every = 5
-  c.eval.ladder = "replay,idm,planner"
+  c.eval.closed_episodes = 200
+  c.eval.ladder = "replay,idm"
   return c
 
 
@@ -390,6 +394,8 @@ def stage_eval(c, workdir):
     args = _eval_args(c)
     args["execution"] = dataclasses.replace(args["execution"],
                                             replan_every=int(c.eval.closed_replan_every))
+    if c.eval.closed_episodes > 0:
+      args["episodes"] = int(c.eval.closed_episodes)
     closed = runner.evaluate_workdir(workdir, max_videos=c.eval.videos,
                                      out_dir=os.path.join(workdir, "eval_unipi_closed"), **args)
     results["closed_loop"] = {k: closed[k] for k in ("table", "settings", "markdown_table")}
@@ -435,7 +441,9 @@ def write_report(workdir, c, name, stages, seconds, results):
   settings = {"config": name, "resolution": c.resolution,
               "demo episodes (seen)": stages["data"]["episodes"],
               "oracle success on the demos": stages["data"]["oracle_success_rate"],
-              **{f"{k} updates": stages[k]["steps"] for k in ("planner", "tsr", "idm")},
+              **{f"{k} updates": (f"{stages[k]['steps']} of {stages[k]['num_steps']} (time budget)"
+                                  if not stages[k].get("complete", True) else stages[k]["steps"])
+                 for k in ("planner", "tsr", "idm")},
               **results["settings"]}
   timing = "Stage wall times (s): " + ", ".join(f"{k} {v:.0f}" for k, v in seconds.items())
   timing += (f"; the evaluation loaded {results['compile_s_saved_by_cache']:.0f} s of compilation "
@@ -484,12 +492,14 @@ def completed_report(workdir, name, c):
   return os.path.join(workdir, REPORT_MD) if same else None
 
 
-def run(workdir, name="quick", sets=(), time_budget=0.0):
+def run(workdir, name="quick", sets=(), time_budget=0.0, evaluate_paused=False):
   """Runs every stage into `workdir`; returns the report path (None when paused).
 
   With `time_budget` (seconds, > 0), training stops at a checkpoint once the
   command has run for `time_budget - c.eval_reserve_s` seconds; the command
-  then skips the evaluation and returns None, and rerunning it continues.
+  then skips the evaluation and returns None, and rerunning it continues. With
+  `evaluate_paused` it evaluates the paused models instead (the report gives
+  each model's updates out of its budget).
   """
   if time_budget < 0:
     raise ValueError(f"--time_budget={time_budget}; expected seconds >= 0")
@@ -532,7 +542,7 @@ def run(workdir, name="quick", sets=(), time_budget=0.0):
     seconds[stage] = time.perf_counter() - t0
     print(f"[reproduce] {stage} done in {seconds[stage]:.0f} s", flush=True)
     paused = [k for k in TRAIN_STAGES if k in stages and not stages[k].get("complete", True)]
-    if paused and (stage == "train" or stage == TRAIN_STAGES[-1]):
+    if paused and (stage == "train" or stage == TRAIN_STAGES[-1]) and not evaluate_paused:
       steps = ", ".join(f"{k} {stages[k]['steps']}/{stages[k]['num_steps']}" for k in paused)
       print(f"[reproduce] time budget reached: training paused at {steps}; rerun the same "
             "command to continue", flush=True)
@@ -557,6 +567,8 @@ def main(argv=None):
   p.add_argument("--time_budget", type=float, default=0.0, metavar="SECONDS",
                  help="stop training at a checkpoint in time to finish within SECONDS (minus "
                       "eval_reserve_s for the evaluation); rerun the same command to continue")
+  p.add_argument("--evaluate_paused", action="store_true",
+                 help="with --time_budget: evaluate and report even when training stopped early")
   p.add_argument("--deadline", type=float, default=None, help=argparse.SUPPRESS)
   p.add_argument("--no_compile_cache", action="store_true",
                  help="do not keep XLA compilations in DIR/.jax_cache (reused when resuming)")
@@ -575,7 +587,7 @@ def main(argv=None):
     if a.stage == "eval_compile":
       return stage_eval_compile(c, a.workdir)
     return stage_train(c, a.workdir, a.stage, a.deadline)
-  return run(a.workdir, a.config, a.set, a.time_budget)
+  return run(a.workdir, a.config, a.set, a.time_budget, a.evaluate_paused)
 
 
 if __name__ == "__main__":

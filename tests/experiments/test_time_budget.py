@@ -48,3 +48,12 @@ def test_budget_pauses_training_and_the_rerun_continues(tmp_path, fake_stages):
   assert fake_stages["eval"] == 1
   with pytest.raises(ValueError, match="time_budget=-1"):
     reproduce.run(str(tmp_path), "quick", sets, time_budget=-1)
+
+
+def test_evaluate_paused_evaluates_what_training_reached(tmp_path, fake_stages):
+  sets = ["planner.train.num_steps=10", "tsr.train.num_steps=5", "idm.train.num_steps=5"]
+  with pytest.raises(RuntimeError, match="evaluation was reached"):
+    reproduce.run(str(tmp_path), "quick", sets, time_budget=600.0, evaluate_paused=True)
+  assert fake_stages["eval"] == 1
+  planner = reproduce.json.load(open(reproduce._stage_json(str(tmp_path), "planner")))
+  assert planner == {"dir": str(tmp_path), "steps": 5, "num_steps": 10, "complete": False}
