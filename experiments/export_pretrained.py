@@ -1,0 +1,52 @@
+"""Exports a trained main-job workdir as shipped weights (see unipi_jax.eval.pretrained).
+
+  python -m experiments.export_pretrained --workdir runs/gpu --out pretrained/paint_place \
+      --commit COMMIT --command "python -m experiments.reproduce ..." --card "NVIDIA H100 80GB HBM3"
+
+Writes the EMA parameters of DIR/{planner,tsr,idm} in bf16 (files of at most
+15 MiB), their configs and tokenizers, the environment manifest, PROVENANCE.json
+(commit, command, card, date, per-model steps and sizes) and the run's report as
+results.md. Evaluate them with `python -m experiments.evaluate --pretrained`.
+"""
+import argparse
+import datetime
+import os
+import sys
+
+from unipi_jax.eval import pretrained
+
+
+def main(argv=None):
+  p = argparse.ArgumentParser(prog="python -m experiments.export_pretrained", description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+  p.add_argument("--workdir", required=True, help="a main-job workdir (data/, planner/, tsr/, idm/)")
+  p.add_argument("--out", required=True)
+  p.add_argument("--commit", default="", help="the commit that trained the models")
+  p.add_argument("--command", default="", help="the command that trained them")
+  p.add_argument("--card", default="", help="the accelerator they were trained on")
+  p.add_argument("--dtype", default="bfloat16", choices=pretrained.DTYPES)
+  p.add_argument("--max_total_mb", type=float, default=48.0,
+                 help="refuse an export larger than this many MB (1e6 bytes)")
+  a = p.parse_args(sys.argv[1:] if argv is None else argv)
+  for kind in ("data",) + pretrained.MODELS:
+    if not os.path.isdir(os.path.join(a.workdir, kind)):
+      raise FileNotFoundError(f"--workdir {a.workdir} has no {kind}/ (expected a main-job workdir)")
+  report = os.path.join(a.workdir, "report.md")
+  results_md = open(report).read() if os.path.exists(report) else None
+  provenance = {"commit": a.commit, "command": a.command, "card": a.card,
+                "date": datetime.date.today().isoformat(), "dtype": a.dtype}
+  summary = pretrained.export_workdir(a.workdir, a.out, provenance=provenance,
+                                      results_md=results_md, dtype=a.dtype)
+  total = summary["total_bytes"] / 1e6
+  for kind in pretrained.MODELS:
+    m = summary[kind]
+    print(f"{kind}: step {m['step']}, {m['params'] / 1e6:.2f}M parameters, {m['bytes'] / 1e6:.1f} MB")
+  print(f"total {total:.1f} MB -> {a.out}")
+  if total > a.max_total_mb:
+    raise ValueError(f"the export is {total:.1f} MB, over --max_total_mb={a.max_total_mb}")
+  return summary
+
+
+if __name__ == "__main__":
+  from experiments.cli import run_main
+  run_main(main, prog="experiments.export_pretrained")
