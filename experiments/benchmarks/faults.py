@@ -180,10 +180,8 @@ def scenario_overwrite_foreign(e):
 
 def scenario_changed_config(e):
   from unipi_jax.training import checkpoint
-  from experiments import train as train_cli
-  c = train_cli.load_config(f"{IDM}:tiny")
-  c.data.dir, c.optim.lr = e.path("data"), 0.5
-  c.mesh.num_devices, c.train.tensorboard, c.train.batch_size = 1, False, 8
+  c = checkpoint.read_config(e.path("idm_ref"))
+  c.optim.lr = 0.5
   try:
     checkpoint.check_workdir(e.path("idm_ref"), c)
     msg = "accepted"
@@ -390,17 +388,15 @@ def _gone(pid):
 def scenario_damaged_checkpoint(e, steps):
   import contextlib
   import io
-  from experiments import train as train_cli
-  from unipi_jax.training import train_and_evaluate
+  from unipi_jax.training import checkpoint, train_and_evaluate
   work = e.path("idm")
   latest = max(int(n) for n in os.listdir(os.path.join(work, "checkpoints")) if n.isdigit())
   for root, _, files in os.walk(os.path.join(work, "checkpoints", str(latest), "state")):
     for f in files:
       with open(os.path.join(root, f), "wb") as fh:
         fh.write(b"\0damaged")
-  c = train_cli.load_config(f"{IDM}:tiny")
-  c.data.dir, c.mesh.num_devices, c.train.tensorboard = e.path("data"), 1, False
-  c.train.update(num_steps=steps + 50, checkpoint_every=50, log_every=50, batch_size=8)
+  c = checkpoint.read_config(work)     # the run's own config (the step budget may grow)
+  c.train.num_steps = steps + 50
   err = io.StringIO()
   try:
     with contextlib.redirect_stderr(err):
@@ -417,13 +413,11 @@ def scenario_damaged_checkpoint(e, steps):
 
 
 def scenario_dataset_identity(e):
-  from experiments import train as train_cli
-  from unipi_jax.training import train_and_evaluate
+  from unipi_jax.training import checkpoint, train_and_evaluate
   out = e.run("experiments.generate_data", *_gen_args(e, e.path("data"), seed=1,
                                                      extra=("--overwrite",)))
-  c = train_cli.load_config(f"{IDM}:tiny")
-  c.data.dir, c.mesh.num_devices, c.train.tensorboard = e.path("data"), 1, False
-  c.train.update(num_steps=10_000, checkpoint_every=50, log_every=50, batch_size=8)
+  c = checkpoint.read_config(e.path("idm"))
+  c.train.num_steps = 10_000
   before = sorted(os.listdir(e.path("idm", "checkpoints")))
   try:
     train_and_evaluate(c, e.path("idm"))
