@@ -16,6 +16,7 @@ import json
 import os
 import shutil
 import sys
+import tempfile
 import time
 
 import jax
@@ -206,10 +207,13 @@ def _start(config, workdir, overwrite, model, episodes):
     run = setup(config, workdir, model=model, episodes=episodes)
     write_meta(workdir, run.inputs)
     return run, data_id
-  staging = os.path.join(workdir, f".staging-{os.getpid()}")
-  if os.path.exists(staging):
-    shutil.rmtree(staging)
-  os.makedirs(staging)
+  if jax.process_index() == 0:
+    staging = os.path.join(workdir, f".staging-{os.getpid()}")
+    if os.path.exists(staging):
+      shutil.rmtree(staging)
+    os.makedirs(staging)
+  else:                      # other hosts write nothing into the workdir
+    staging = tempfile.mkdtemp(prefix="unipi_staging_")
   try:
     run = setup(config, staging, model=model, episodes=episodes)
     write_meta(staging, run.inputs)
@@ -219,7 +223,9 @@ def _start(config, workdir, overwrite, model, episodes):
     raise
   if mode == "replace":
     print(f"[train] replacing the run in {workdir}", file=sys.stderr, flush=True)
-  checkpoint.replace_workdir(workdir, staging)
+  checkpoint.replace_workdir(workdir, staging)   # process 0 only
+  if jax.process_index() != 0:
+    shutil.rmtree(staging, ignore_errors=True)
   run.workdir = workdir
   return run, data_id
 
