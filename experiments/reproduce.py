@@ -107,15 +107,19 @@ def quick_config():
 
 
 def gpu_config():
-  """One H100: the 10-minute run (48x64, a "small" planner, a "compact" temporal SR).
+  """One H100: the 10-minute run (48x64, "compact" planner and temporal SR).
 
   Data ~110 s (mostly the compile), the three models trained at once in three
   processes with the evaluation compiled beside them, then 200 fresh scenes per
   cell, open loop. BUILD.md has the measured stage times behind these sizes.
   The planner sees a quarter of its clips start mid-episode (so replanning is in
   distribution) and weights the pixels that change 5x (the arm and the moved
-  block are a few percent of a frame). `gpu_long` resumes this run's workdir
-  with more updates.
+  block are a few percent of a frame). Both video models are "compact" (3.9M
+  U-Net parameters): in ten minutes they take about three times the updates of
+  "small", and their weights (25 MB in bf16) evaluate on a 2-core CPU in
+  minutes. Sampling: 16 DDIM steps with guidance 1 (coarse), 8 without guidance
+  (temporal SR, conditioned on the coarse plan). `gpu_long` resumes this run's
+  workdir with more updates.
   """
   c = _common(ml_collections.ConfigDict())
   c.variant = "gpu"
@@ -127,14 +131,15 @@ def gpu_config():
   c.data.xla_flags = "--xla_gpu_autotune_level=0"
   train = {"log_every": 100, "checkpoint_every": 500, "sample_every": 0, "progress_bar": False}
   video = {"random_start": 0.25, "start_stride": 4}
-  c.planner = {"train": dict(train, num_steps=1400, batch_size=64), "model": {"name": "small"},
+  c.planner = {"train": dict(train, num_steps=2500, batch_size=64), "model": {"name": "compact"},
                "optim": {"warmup_steps": 100}, "video": video,
                "diffusion": {"change_weight": 4.0}}
-  c.tsr = {"train": dict(train, num_steps=1000, batch_size=32), "model": {"name": "compact"},
+  c.tsr = {"train": dict(train, num_steps=1500, batch_size=32), "model": {"name": "compact"},
            "optim": {"warmup_steps": 100}, "video": video, "diffusion": {"change_weight": 4.0}}
   c.idm = {"train": dict(train, num_steps=6000, checkpoint_every=2000), "idm": {"num_episodes": 0},
            "optim": {"warmup_steps": 200, "lr": 3e-4}}
-  c.eval.update(dict(episodes=400, batch=100, num_steps=32, tsr_num_steps=16, videos=4))
+  c.eval.update(dict(episodes=400, batch=100, num_steps=16, tsr_num_steps=8,
+                     tsr_guidance_weight=0.0, videos=4))
   return c
 
 
@@ -145,8 +150,8 @@ def gpu_long_config():
   the updates each model reached). Without --evaluate_paused, commands resume until the
   budgets below are reached."""
   c = gpu_config()
-  c.planner["train"]["num_steps"] = 6000
-  c.tsr["train"]["num_steps"] = 4000
+  c.planner["train"]["num_steps"] = 10000
+  c.tsr["train"]["num_steps"] = 6000
   c.idm["train"]["num_steps"] = 20000
   c.eval_reserve_s = 230.0
   c.eval.closed_replan_every = 5
