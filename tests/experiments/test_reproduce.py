@@ -88,6 +88,32 @@ def test_evaluate_cli_on_the_workdir(workdir, capsys):
   assert os.path.exists(os.path.join(out, "results.json"))
 
 
+@pytest.mark.slow
+def test_export_round_trips_the_workdir_weights(workdir, tmp_path):
+  # the shipped-weights path: EMA parameters in bf16, read back by the same loader as a run
+  import jax
+  import numpy as np
+  from experiments import export_pretrained
+  from unipi_jax.eval import agent, pretrained
+  out = str(tmp_path / "pretrained")
+  summary = export_pretrained.main(["--workdir", workdir, "--out", out, "--commit", "abc",
+                                    "--card", "cpu"])
+  assert summary["planner"]["step"] == 2 and summary["total_bytes"] > 0
+  prov = json.load(open(os.path.join(out, pretrained.PROVENANCE_FILE)))
+  assert prov["commit"] == "abc" and prov["models"]["idm"]["step"] == 2
+  frame = (24, 32, 3)
+  for kind in pretrained.MODELS:
+    run, shipped = agent.load_model(os.path.join(workdir, kind), frame), agent.load_model(
+        os.path.join(out, kind), frame)
+    assert shipped.step == run.step and shipped.config.kind == run.config.kind
+    for a, b in zip(jax.tree.leaves(run.params), jax.tree.leaves(shipped.params)):
+      np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-2, atol=1e-2)
+  assert os.path.exists(os.path.join(out, "results.md"))
+  with pytest.raises(ValueError, match="over --max_total_mb"):
+    export_pretrained.main(["--workdir", workdir, "--out", str(tmp_path / "big"),
+                            "--max_total_mb", "0.001"])
+
+
 def test_unknown_setting_is_rejected():
   with pytest.raises(ValueError, match="unknown key"):
     reproduce.apply_sets(reproduce.get_config("quick"), ["eval.nope=1"])
