@@ -2,13 +2,19 @@
 
   python -m experiments.evaluate --workdir DIR --episodes N [--policy unipi|oracle|idm_oracle|replay] [--batch B]
 
+  python -m experiments.evaluate --pretrained [DIR]     # the shipped weights, on a CPU too
+
 DIR is a main-job workdir (see experiments/reproduce.py): DIR/data holds the
 dataset (the environment is rebuilt from its manifest), DIR/{planner,tsr,idm}
 the training runs. Writes DIR/eval_<policy>/{results.json, report.md, *.gif}
-and prints the results table.
+and prints the results table. With --pretrained, DIR is an exported folder
+(default pretrained/paint_place, see experiments/export_pretrained.py), the
+episodes and sampling settings default to those recorded with the weights, and
+the output goes to runs/pretrained_eval.
 """
 import argparse
 import json
+import os
 import sys
 
 from unipi_jax.eval import runner
@@ -18,8 +24,12 @@ from unipi_jax.planning import ExecutionConfig, SampleConfig
 def parse_args(argv):
   p = argparse.ArgumentParser(prog="python -m experiments.evaluate", description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
-  p.add_argument("--workdir", required=True)
-  p.add_argument("--episodes", type=int, required=True, help="episodes per split")
+  p.add_argument("--workdir", default=None)
+  p.add_argument("--pretrained", nargs="?", const=DEFAULT_PRETRAINED, default=None, metavar="DIR",
+                 help=f"evaluate shipped weights (default {DEFAULT_PRETRAINED})")
+  p.add_argument("--episodes", type=int, default=None,
+                 help=f"episodes per split (required with --workdir; {PRETRAINED_EPISODES} with "
+                      "--pretrained)")
   p.add_argument("--policy", default="unipi", choices=runner.POLICIES,
                  help="idm_oracle: the inverse dynamics on the oracle's video (a perfect planner); "
                  "replay: the demos' plan-level labels through the executor")
@@ -28,10 +38,11 @@ def parse_args(argv):
   p.add_argument("--splits", default="seen,novel")
   p.add_argument("--out", default=None, help="output directory (default DIR/eval_<policy>)")
   p.add_argument("--guidance_coarse", "--guidance_weight", dest="guidance_weight", type=float,
-                 default=1.0, help="classifier-free guidance weight w of the coarse planner "
-                 "(the null condition drops the text only)")
+                 default=None, help="classifier-free guidance weight w of the coarse planner "
+                 "(default 1, or the shipped weights' setting; the null condition drops the text only)")
   p.add_argument("--sampler", default="ddim", choices=("ddim", "ancestral"))
-  p.add_argument("--num_steps", type=int, default=32, help="coarse sampling steps")
+  p.add_argument("--num_steps", type=int, default=None, help="coarse sampling steps (default 32, "
+                 "or the shipped weights' setting)")
   p.add_argument("--guidance_tsr", "--tsr_guidance_weight", dest="tsr_guidance_weight",
                  type=float, default=None, help="guidance weight of the temporal SR stage "
                  "(default: the coarse weight)")
@@ -48,6 +59,37 @@ def parse_args(argv):
 
 
 SPLITS = ("seen", "novel")
+DEFAULT_PRETRAINED = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                                  "pretrained", "paint_place")
+PRETRAINED_EPISODES = 16
+PRETRAINED_OUT = os.path.join("runs", "pretrained_eval")
+
+
+def apply_defaults(a):
+  """Fills --workdir/--episodes/sampling defaults (from the shipped weights' PROVENANCE.json)."""
+  if a.pretrained is not None:
+    if a.workdir is not None:
+      raise ValueError("--workdir and --pretrained name two models; give one")
+    from unipi_jax.eval import pretrained
+    prov_path = os.path.join(a.pretrained, pretrained.PROVENANCE_FILE)
+    if not os.path.exists(prov_path):
+      raise FileNotFoundError(f"--pretrained {a.pretrained}: no {pretrained.PROVENANCE_FILE} "
+                              "(expected a folder written by experiments.export_pretrained)")
+    with open(prov_path) as f:
+      sampling = json.load(f).get("eval", {})
+    a.workdir = a.pretrained
+    a.episodes = PRETRAINED_EPISODES if a.episodes is None else a.episodes
+    a.out = a.out or PRETRAINED_OUT
+    for k in ("num_steps", "tsr_num_steps", "guidance_weight", "tsr_guidance_weight"):
+      if getattr(a, k) is None and k in sampling:
+        setattr(a, k, sampling[k])
+  if a.workdir is None:
+    raise ValueError("give --workdir DIR (a main-job workdir) or --pretrained [DIR]")
+  if a.episodes is None:
+    raise ValueError("--episodes is required with --workdir")
+  a.num_steps = 32 if a.num_steps is None else a.num_steps
+  a.guidance_weight = 1.0 if a.guidance_weight is None else a.guidance_weight
+  return a
 
 
 def check_args(a):
@@ -64,7 +106,7 @@ def check_args(a):
 
 
 def main(argv=None):
-  a = parse_args(sys.argv[1:] if argv is None else argv)
+  a = apply_defaults(parse_args(sys.argv[1:] if argv is None else argv))
   splits = check_args(a)
   coarse = SampleConfig(a.guidance_weight, a.sampler, a.num_steps)
   tsr = SampleConfig(a.guidance_weight if a.tsr_guidance_weight is None else a.tsr_guidance_weight,

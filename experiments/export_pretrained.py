@@ -10,6 +10,7 @@ results.md. Evaluate them with `python -m experiments.evaluate --pretrained`.
 """
 import argparse
 import datetime
+import json
 import os
 import sys
 
@@ -35,6 +36,15 @@ def main(argv=None):
   results_md = open(report).read() if os.path.exists(report) else None
   provenance = {"commit": a.commit, "command": a.command, "card": a.card,
                 "date": datetime.date.today().isoformat(), "dtype": a.dtype}
+  report_json = os.path.join(a.workdir, "report.json")
+  if os.path.exists(report_json):  # the run's sampling settings and table travel with the weights
+    with open(report_json) as f:
+      rep = json.load(f)
+    e = rep.get("config", {}).get("eval", {})
+    provenance["eval"] = {k: e[k] for k in ("num_steps", "tsr_num_steps", "guidance_weight",
+                                            "tsr_guidance_weight", "sampler") if k in e}
+    provenance["config_name"] = rep.get("config_name")
+    provenance["table"] = rep.get("results", {}).get("table")
   summary = pretrained.export_workdir(a.workdir, a.out, provenance=provenance,
                                       results_md=results_md, dtype=a.dtype)
   total = summary["total_bytes"] / 1e6

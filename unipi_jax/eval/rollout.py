@@ -16,6 +16,7 @@ times), x0 first, for the plan-beside-rollout GIFs.
 from __future__ import annotations
 
 import dataclasses
+import time
 from typing import Callable
 
 import flax.struct
@@ -237,16 +238,19 @@ class BoundJit:
 
 
 def run_batches(episode_fn: Callable, goals: np.ndarray, batch_size: int, seed: int,
-                encode: Callable = lambda g: {}, lower_only: bool = False) -> Rollout:
+                encode: Callable = lambda g: {}, lower_only: bool = False,
+                progress: Callable = None) -> Rollout:
   """Runs `episode_fn(goal [B,4], keys [B], **encode(goal))` over all goals in batches of B.
 
   Episode i (the i-th goal) uses `episode_keys(seed, i)`. The last batch is
   padded by repeating its last goal (fixed shapes, one compile); padded
   episodes are dropped. Returns host numpy arrays. With `lower_only`, returns
   `episode_fn.lower(...)` of the first batch instead (the one program every
-  batch runs; `episode_fn` must then be a `BoundJit`).
+  batch runs; `episode_fn` must then be a `BoundJit`). `progress(done, total,
+  seconds)` is called after each batch (e.g. to print progress).
   """
   goals = np.asarray(goals, np.int32)
+  t0 = time.perf_counter()
   if len(goals) < 1 or batch_size < 1:
     raise ValueError(f"{len(goals)} goals, batch_size={batch_size}: expected >= 1 each")
   outs = []
@@ -257,6 +261,8 @@ def run_batches(episode_fn: Callable, goals: np.ndarray, batch_size: int, seed: 
     if lower_only:
       return episode_fn.lower(jnp.asarray(g), keys, **encode(g))
     outs.append(jax.device_get(episode_fn(jnp.asarray(g), keys, **encode(g))))
+    if progress is not None:
+      progress(min(i + batch_size, len(goals)), len(goals), time.perf_counter() - t0)
   return jax.tree.map(lambda *x: np.concatenate(x, axis=0)[:len(goals)], *outs)
 
 

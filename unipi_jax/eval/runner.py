@@ -31,8 +31,14 @@ def run_split(episode_fn: Callable, goals: np.ndarray, *, episodes: int, batch_s
   """(Rollout of `episodes` episodes on instructions drawn from `goals`, seconds)."""
   drawn = rollout_lib.sample_goals(goals, episodes, seed)
   t0 = time.perf_counter()
-  out = rollout_lib.run_batches(episode_fn, drawn, batch_size, seed, encode)
+  out = rollout_lib.run_batches(episode_fn, drawn, batch_size, seed, encode,
+                                progress=_print_progress)
   return out, time.perf_counter() - t0
+
+
+def _print_progress(done, total, seconds):
+  print(f"[eval] {done}/{total} episodes ({seconds:.0f} s, the first batch includes compilation)",
+        flush=True)
 
 
 def _gif_entries(out_dir, split, out, max_videos):
