@@ -134,7 +134,7 @@ def test_render_hook_hides_parked_blocks(env, start):
   np.testing.assert_allclose(env.block_pos(state)[0], s.park_block_pos[0], atol=1e-6)
   assert not np.any(seg == s.block_geom[0])
   assert any(np.any(seg == g) for g in s.block_geom[1:])
-  assert np.any(seg == s.table_geom) and any(np.any(seg == g) for g in s.arm_geoms)
+  assert np.any(seg == s.table_geom)  # the arm at home is above the frame (near-top-down camera)
 
 
 def _dot_precisions(jaxpr, out):
