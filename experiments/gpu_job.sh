@@ -9,7 +9,10 @@
 # into $OUT: job.log, gpu.log, and bundle.tar.gz (report, stage records and logs,
 # evaluation GIFs, ladder rows and plot; no checkpoints). An EXTRA COMMAND after
 # `--` runs beside the job (e.g. an oracle-success measurement); its output goes
-# to $OUT/extra.log.
+# to $OUT/extra.log. With EXPORT_COMMIT set, the trained weights are then exported
+# (experiments.export_pretrained, provenance: that commit, this command, the card)
+# and come back as $OUT/pretrained.tar.part-* (15 MiB pieces; `cat` them into tar).
+# REPRODUCE_ARGS adds arguments to reproduce (e.g. --evaluate_paused).
 set -uo pipefail
 CONFIG=${1:?config}; BUDGET=${2:?seconds}; WORKDIR=${3:-runs/gpu}
 shift 2; [ $# -gt 0 ] && [ "$1" != "--" ] && shift
@@ -34,6 +37,14 @@ python3 -m experiments.reproduce --workdir "$WORKDIR" --config "$CONFIG" --time_
 RC=${PIPESTATUS[0]}
 [ -n "${EXTRA:-}" ] && wait "$EXTRA"
 kill "$SMI" 2>/dev/null
+if [ -n "${EXPORT_COMMIT:-}" ] && [ "$RC" = 0 ]; then
+  CARD=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1)
+  python3 -m experiments.export_pretrained --workdir "$WORKDIR" --out /tmp/pretrained/paint_place \
+    --commit "$EXPORT_COMMIT" --card "$CARD" \
+    --command "python -m experiments.reproduce --workdir $WORKDIR --config $CONFIG --time_budget $BUDGET ${REPRODUCE_ARGS:-}" \
+    > "$OUT/export.log" 2>&1 \
+    && tar cf - -C /tmp/pretrained paint_place | split -b 15m - "$OUT/pretrained.tar.part-"
+fi
 ( cd "$WORKDIR" && tar czf "$OUT/bundle.tar.gz" --ignore-failed-read \
     report.md report.json stages ./*.log eval_* ladder 2>/dev/null )
 ls -la "$OUT"

@@ -322,7 +322,9 @@ def run_stage_processes(workdir, name, sets, kinds, optional=(), deadline=None):
   """Runs `--stage KIND` for every kind in its own process, all at once; waits for all.
 
   Each child logs to DIR/KIND.log, allocates accelerator memory on demand
-  (XLA_PYTHON_CLIENT_PREALLOCATE=false), so several share one device, and uses
+  (XLA_PYTHON_CLIENT_PREALLOCATE=false), capped at 0.9 / len(kinds) of it when
+  several run at once (XLA_PYTHON_CLIENT_MEM_FRACTION, unless set: uncapped, the
+  concurrent autotuners of four processes ran one H100 out of memory), and uses
   this process's persistent compilation cache (JAX_COMPILATION_CACHE_DIR); the
   data child also gets `data.xla_flags` appended to XLA_FLAGS. Raises
   RuntimeError naming the failed stages and their logs, except for those in
@@ -337,6 +339,8 @@ def run_stage_processes(workdir, name, sets, kinds, optional=(), deadline=None):
   c = apply_sets(get_config(name), sets)
   previous = _terminate_on_sigterm()
   base = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false")
+  if len(kinds) > 1 and "XLA_PYTHON_CLIENT_MEM_FRACTION" not in base:
+    base["XLA_PYTHON_CLIENT_MEM_FRACTION"] = f"{0.9 / len(kinds):.3f}"
   cache = jax.config.jax_compilation_cache_dir
   if cache:
     base["JAX_COMPILATION_CACHE_DIR"] = os.path.abspath(cache)

@@ -139,12 +139,15 @@ def test_data_process_gets_its_xla_flags(tmp_path, monkeypatch):
 
   monkeypatch.setattr(subprocess, "Popen", FakeProcess)
   monkeypatch.setenv("XLA_FLAGS", "--xla_dump_to=/tmp/x")
+  monkeypatch.delenv("XLA_PYTHON_CLIENT_MEM_FRACTION", raising=False)
   for kind in ("data", "idm"):
     reproduce._record(str(tmp_path), kind, {"kind": kind})
   out = reproduce.run_stage_processes(str(tmp_path), "gpu", [], ["data", "idm"])
   assert envs["data"]["XLA_FLAGS"] == "--xla_dump_to=/tmp/x --xla_gpu_autotune_level=0"
   assert envs["idm"]["XLA_FLAGS"] == "--xla_dump_to=/tmp/x"
   assert envs["data"]["XLA_PYTHON_CLIENT_PREALLOCATE"] == "false"
+  # two processes at once: each may take 0.45 of the accelerator's memory
+  assert envs["data"]["XLA_PYTHON_CLIENT_MEM_FRACTION"] == envs["idm"]["XLA_PYTHON_CLIENT_MEM_FRACTION"] == "0.450"
   assert out == {"data": {"kind": "data"}, "idm": {"kind": "idm"}}
   with pytest.raises(ValueError, match="needs parallel_train=true"):
     reproduce.run(str(tmp_path / "w"), "quick", ["data.xla_flags=--xla_gpu_autotune_level=0"])
