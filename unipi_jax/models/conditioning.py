@@ -40,9 +40,9 @@ def validate_inputs(cfg: UNetConfig, z_t, logsnr, cond):
     raise ValueError(f"cond['text'] shape {text.shape}, expected [{b}, L, D]")
   if mask.shape != text.shape[:2]:
     raise ValueError(f"cond['text_mask'] shape {mask.shape}, expected {text.shape[:2]}")
-  if cond["first_frame"].shape != (b, h, w, c):
+  if cond["first_frame"].shape != (b, h, w, cfg.frame_channels):
     raise ValueError(f"cond['first_frame'] shape {cond['first_frame'].shape}, "
-                     f"expected {(b, h, w, c)}")
+                     f"expected {(b, h, w, cfg.frame_channels)}")
   if cfg.temporal_sr:
     _validate_lowres(cond, (b, t, h, w, c))
 

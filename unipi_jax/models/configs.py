@@ -26,8 +26,11 @@ class UNetConfig:
   """Video U-Net sizes and conditioning options (static, hashable).
 
   Attributes:
-    out_channels: channels of the video (3 for RGB); the first frame and the
-      low-resolution video must have the same number of channels.
+    out_channels: channels of the video (3 for RGB); the low-resolution video
+      must have the same number of channels.
+    cond_channels: channels of the first frame; None: out_channels. The
+      state-based diffusion baseline diffuses actions replicated over the pixels
+      (out_channels = the action size) from an RGB first frame (3).
     base_channels: channels of the first level.
     channel_mult: per-level multipliers of `base_channels`; each level after
       the first halves height and width.
@@ -54,6 +57,7 @@ class UNetConfig:
       `jax.nn.dot_product_attention` (None = XLA, "cudnn" = flash attention).
   """
   out_channels: int = 3
+  cond_channels: int | None = None
   base_channels: int = 128
   channel_mult: tuple[int, ...] = (1, 2, 4)
   num_res_blocks: int = 2
@@ -80,6 +84,11 @@ class UNetConfig:
   def compute_dtype(self):
     return DTYPES[self.dtype]
 
+  @property
+  def frame_channels(self):
+    """Channels of the first-frame condition."""
+    return self.out_channels if self.cond_channels is None else self.cond_channels
+
   def level_channels(self):
     return tuple(self.base_channels * m for m in self.channel_mult)
 
@@ -94,6 +103,8 @@ class UNetConfig:
            f"attention_impl={self.attention_impl!r}, expected one of {ATTENTION_IMPLS}")
     _check(len(self.channel_mult) >= 1 and all(m >= 1 for m in self.channel_mult),
            f"channel_mult={self.channel_mult}, expected positive integers")
+    _check(self.cond_channels is None or self.cond_channels >= 1,
+           f"cond_channels={self.cond_channels}, expected None or >= 1")
     _check(self.num_res_blocks >= 1, f"num_res_blocks={self.num_res_blocks}, expected >= 1")
     _check(self.temporal_kernel % 2 == 1,
            f"temporal_kernel={self.temporal_kernel}, expected an odd size")

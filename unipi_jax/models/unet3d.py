@@ -114,7 +114,7 @@ def dummy_inputs(cfg: UNetConfig, batch=1, frames=10, height=48, width=64, text_
   c = cfg.out_channels
   cond = {"text": jnp.zeros((batch, text_len, text_dim), dtype),
           "text_mask": jnp.ones((batch, text_len), bool),
-          "first_frame": jnp.zeros((batch, height, width, c), dtype)}
+          "first_frame": jnp.zeros((batch, height, width, cfg.frame_channels), dtype)}
   if cfg.temporal_sr:
     cond["lowres"] = jnp.zeros((batch, frames // 2, height, width, c), dtype)
   return jnp.zeros((batch, frames, height, width, c), dtype), jnp.zeros((batch,)), cond
