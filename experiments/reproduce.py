@@ -134,7 +134,9 @@ def gpu_config():
   c.planner = {"train": dict(train, num_steps=2500, batch_size=64), "model": {"name": "compact"},
                "optim": {"warmup_steps": 100}, "video": video,
                "diffusion": {"change_weight": 4.0}}
-  c.tsr = {"train": dict(train, num_steps=1500, batch_size=32), "model": {"name": "compact"},
+  # the TSR only interpolates between given frames; it stops early so that the planner
+  # (the weakest link, BUILD.md run 4) has the GPU to itself for the rest of the run
+  c.tsr = {"train": dict(train, num_steps=600, batch_size=32), "model": {"name": "compact"},
            "optim": {"warmup_steps": 100}, "video": video, "diffusion": {"change_weight": 4.0}}
   c.idm = {"train": dict(train, num_steps=6000, checkpoint_every=2000), "idm": {"num_episodes": 0},
            "optim": {"warmup_steps": 200, "lr": 3e-4}}
@@ -151,7 +153,7 @@ def gpu_long_config():
   budgets below are reached."""
   c = gpu_config()
   c.planner["train"]["num_steps"] = 10000
-  c.tsr["train"]["num_steps"] = 6000
+  c.tsr["train"]["num_steps"] = 3000
   c.idm["train"]["num_steps"] = 20000
   c.eval_reserve_s = 230.0
   c.eval.closed_replan_every = 5
