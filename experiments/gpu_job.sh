@@ -7,7 +7,8 @@
 # every 5 s, runs `python -m experiments.reproduce --config CONFIG --time_budget
 # BUDGET_S` in WORKDIR (default runs/gpu), then packs what must outlive the machine
 # into $OUT: job.log, gpu.log, and bundle.tar.gz (report, stage records and logs,
-# evaluation GIFs, ladder rows and plot; no checkpoints). An EXTRA COMMAND after
+# evaluation GIFs, ladder rows and plot, the success-against-time log and plot of
+# experiments.progress; no checkpoints). An EXTRA COMMAND after
 # `--` runs beside the job (e.g. an oracle-success measurement); its output goes
 # to $OUT/extra.log. With EXPORT_COMMIT set, the trained weights are then exported
 # (experiments.export_pretrained, provenance: that commit, this command, the card)
@@ -32,13 +33,17 @@ if [ $# -gt 0 ]; then
   ( "$@" ) > "$OUT/extra.log" 2>&1 &
   EXTRA=$!
 fi
+T0=$(date +%s)
 python3 -m experiments.reproduce --workdir "$WORKDIR" --config "$CONFIG" --time_budget "$BUDGET" ${REPRODUCE_ARGS:-} \
   2>&1 | tee "$OUT/job.log"
 RC=${PIPESTATUS[0]}
+CARD=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1)
+# success against GPU time: this command's wall time (and its report, when new) into progress.json
+python3 -m experiments.progress --workdir "$WORKDIR" --add --wall_s $(( $(date +%s) - T0 )) \
+  --card "$CARD" >> "$OUT/job.log" 2>&1
 [ -n "${EXTRA:-}" ] && wait "$EXTRA"
 kill "$SMI" 2>/dev/null
 if [ -n "${EXPORT_COMMIT:-}" ] && [ "$RC" = 0 ]; then
-  CARD=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1)
   python3 -m experiments.export_pretrained --workdir "$WORKDIR" --out /tmp/pretrained/paint_place \
     --commit "$EXPORT_COMMIT" --card "$CARD" \
     --command "python -m experiments.reproduce --workdir $WORKDIR --config $CONFIG --time_budget $BUDGET ${REPRODUCE_ARGS:-}" \
@@ -46,6 +51,6 @@ if [ -n "${EXPORT_COMMIT:-}" ] && [ "$RC" = 0 ]; then
     && tar cf - -C /tmp/pretrained paint_place | split -b 15m - "$OUT/pretrained.tar.part-"
 fi
 ( cd "$WORKDIR" && tar czf "$OUT/bundle.tar.gz" --ignore-failed-read \
-    report.md report.json stages ./*.log eval_* ladder 2>/dev/null )
+    report.md report.json progress.* stages ./*.log eval_* ladder 2>/dev/null )
 ls -la "$OUT"
 exit "$RC"

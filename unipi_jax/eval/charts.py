@@ -1,0 +1,80 @@
+"""Small charts as PNG images, drawn with numpy (no plotting library, no fonts).
+
+`line_chart_png` draws success rates against a shared x axis (e.g. training
+time), one polyline per series; the Markdown beside the PNG names the series and
+gives the numbers, so nothing needs to be read off the picture exactly.
+"""
+from __future__ import annotations
+
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from unipi_jax import atomic
+
+# one colour per series, in order (blue, orange, green, red, purple, brown)
+COLOURS = ((40, 100, 200), (230, 130, 30), (40, 160, 70), (200, 50, 50), (130, 80, 180),
+           (140, 90, 60))
+
+
+def _line(img, p0, p1, colour, width=2):
+  """Draws the segment p0 -> p1 ((x, y) pixel floats) into img, `width` px thick."""
+  n = int(max(abs(p1[0] - p0[0]), abs(p1[1] - p0[1]))) + 1
+  xs = np.linspace(p0[0], p1[0], n)
+  ys = np.linspace(p0[1], p1[1], n)
+  h, w = img.shape[:2]
+  for dy in range(-(width // 2), width - width // 2):
+    for dx in range(-(width // 2), width - width // 2):
+      yy = np.clip(np.round(ys).astype(int) + dy, 0, h - 1)
+      xx = np.clip(np.round(xs).astype(int) + dx, 0, w - 1)
+      img[yy, xx] = colour
+
+
+def line_chart(x: Sequence[float], series: Mapping[str, Sequence[float]], *, width: int = 360,
+               height: int = 200, margin: int = 16, x_max: float | None = None) -> np.ndarray:
+  """uint8[H, W, 3]: every series (values in [0, 1]) against x, with a point marker at each x.
+
+  The y axis spans [0, 1] with grey grid lines every 0.25; the x axis spans
+  [0, x_max] (default: the largest x), with a grey tick at every x. Series are
+  coloured by `COLOURS` in their order.
+  """
+  x = np.asarray(x, float)
+  if x.ndim != 1 or not len(x) or np.any(x < 0):
+    raise ValueError(f"x={x.tolist()}; expected a non-empty list of values >= 0")
+  for name, ys in series.items():
+    if len(ys) != len(x):
+      raise ValueError(f"series {name!r} has {len(ys)} values for {len(x)} x positions")
+  x_max = float(x_max if x_max is not None else x.max()) or 1.0
+  img = np.full((height + 2 * margin, width + 2 * margin, 3), 255, np.uint8)
+  px = lambda v: margin + v / x_max * (width - 1)
+  py = lambda v: margin + (1.0 - float(np.clip(v, 0.0, 1.0))) * (height - 1)
+  for k in range(5):
+    img[int(round(py(k / 4))), margin:margin + width] = (210, 210, 210)
+  for v in x:
+    img[margin:margin + height, int(round(px(v)))] = (230, 230, 230)
+  img[margin + height - 1, margin:margin + width] = 0
+  img[margin:margin + height, margin] = 0
+  for i, ys in enumerate(series.values()):
+    colour = COLOURS[i % len(COLOURS)]
+    pts = [(px(a), py(b)) for a, b in zip(x, np.nan_to_num(np.asarray(ys, float)))]
+    for p0, p1 in zip(pts[:-1], pts[1:]):
+      _line(img, p0, p1, colour)
+    for cx, cy in pts:
+      img[int(round(cy)) - 3:int(round(cy)) + 4, int(round(cx)) - 3:int(round(cx)) + 4] = colour
+  return img
+
+
+def png_bytes(img: np.ndarray) -> bytes:
+  import io
+
+  import imageio.v2 as imageio
+  out = io.BytesIO()
+  imageio.imwrite(out, np.asarray(img, np.uint8), format="png")
+  return out.getvalue()
+
+
+def write_line_chart(path: str, x, series, **kwargs) -> np.ndarray:
+  """Writes `line_chart(x, series, **kwargs)` to `path` as a PNG (atomic); returns the image."""
+  img = line_chart(x, series, **kwargs)
+  atomic.write_bytes(path, png_bytes(img))
+  return img
