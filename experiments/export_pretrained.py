@@ -14,7 +14,7 @@ import json
 import os
 import sys
 
-from unipi_jax.eval import pretrained
+from unipi_jax.eval import export, pretrained
 
 
 def main(argv=None):
@@ -45,8 +45,8 @@ def main(argv=None):
                                             "tsr_guidance_weight", "sampler") if k in e}
     provenance["config_name"] = rep.get("config_name")
     provenance["table"] = rep.get("results", {}).get("table")
-  summary = pretrained.export_workdir(a.workdir, a.out, provenance=provenance,
-                                      results_md=results_md, dtype=a.dtype)
+  summary = export.export_workdir(a.workdir, a.out, provenance=provenance,
+                                  results_md=results_md, dtype=a.dtype)
   total = summary["total_bytes"] / 1e6
   for kind in pretrained.MODELS:
     m = summary[kind]

@@ -40,7 +40,7 @@ def _time_batch(batch_fn, key, goal_fn, batch, rep):
 
 def oracle_success(args):
   """Rows of oracle success per split and instruction kind over ``args.oracle_success`` episodes."""
-  from unipi_jax.envs import language, oracle
+  from unipi_jax.envs.tasks.paint_place import language, oracle
   env = generate.make_env(args.task, "all", generate.parse_resolution(args.resolution))
   length = env.config.episode_length
   fn = oracle.make_success_fn(env, length)

@@ -131,7 +131,7 @@ def _jax_rows(env, args, batches, steps, repeats):
 def _cpu_worker(job):
   """One process: C-engine control steps of the same scene (no rendering)."""
   import mujoco
-  from unipi_jax.envs import core, registry, robot
+  from unipi_jax.envs import core, mujoco_reference, registry, robot
   name, overrides, steps, seed = job
   cfg = registry.make_config(name, **overrides)
   env = core.Env.__new__(core.Env)
@@ -143,7 +143,7 @@ def _cpu_worker(job):
   t = time.perf_counter()
   for _ in range(steps):
     a = np.concatenate([np.asarray(robot.HOME_Q) + 0.3 * rng.standard_normal(6), [0.0]])
-    core.mujoco_step(env, m, d, a)
+    mujoco_reference.mujoco_step(env, m, d, a)
   return steps / (time.perf_counter() - t)
 
 

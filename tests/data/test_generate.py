@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from unipi_jax.data import dataset, generate, preview
-from unipi_jax.envs import language as L
+from unipi_jax.envs.tasks.paint_place import language as L
 from unipi_jax.envs import registry
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from unipi_jax.data import dataset, store, writer
-from unipi_jax.envs import language
+from unipi_jax.envs.tasks.paint_place import language
 
 T, H, W = 4, 3, 5
 

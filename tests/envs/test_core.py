@@ -151,7 +151,7 @@ def _dot_precisions(jaxpr, out):
 
 def test_physics_ik_and_oracle_matmuls_are_float32():
   """No TF32 in reset/step/IK/oracle, whatever the outer transformation (GPU default is TF32)."""
-  from unipi_jax.envs import oracle
+  from unipi_jax.envs.tasks.paint_place import oracle
   task = envs.make("paint_place", height=12, width=16)
   s = task.reset(jax.random.key(0))
   rot = robot.top_down_rot(0.0)

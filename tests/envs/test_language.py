@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from unipi_jax.envs import language as L
+from unipi_jax.envs.tasks.paint_place import language as L
 
 
 def test_instruction_set_size_and_round_trip():

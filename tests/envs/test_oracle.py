@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from unipi_jax.data import generate
-from unipi_jax.envs import language as L
+from unipi_jax.envs.tasks.paint_place import language as L
 from unipi_jax.envs import oracle, registry, robot
 
 LENGTH = 80

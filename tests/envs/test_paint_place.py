@@ -4,8 +4,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from unipi_jax.envs import language as L
-from unipi_jax.envs.tasks import paint_place_success as S
+from unipi_jax.envs.tasks.paint_place import language as L
+from unipi_jax.envs.tasks.paint_place import success as S
 
 CFG = S.SuccessConfig(box_half=(0.09, 0.07), block_half=0.02, edge_margin=0.005, z_tol=0.01,
                       rel_margin=0.03, rel_lateral=0.03, right=(1.0, 0.0), back=(0.0, 1.0))
@@ -72,7 +72,7 @@ def test_relation_axes_follow_camera():
 # ---- the env's painting, goal setup and success on hand-built states (no physics) ----
 
 from unipi_jax.envs import core, registry, robot  # noqa: E402
-from unipi_jax.envs.tasks import paint_place as pp  # noqa: E402
+from unipi_jax.envs.tasks.paint_place import env as pp  # noqa: E402
 
 BLUE = L.COLOURS.index("blue")
 

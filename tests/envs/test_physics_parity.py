@@ -1,6 +1,6 @@
 """MJX control step against the C engine (mujoco.mj_step) on the same scene and inputs.
 
-`core.mujoco_step` runs the same kinematic joint path and held-block overwrite
+`mujoco_reference.mujoco_step` runs the same kinematic joint path and held-block overwrite
 with `mujoco.mj_step` in float64; the MJX step (float32) must agree on qpos.
 Arm joints, a held block and a block in free fall agree to float32
 precision. Blocks in contact agree to 2 mm: MJX's box-plane contact lets a
@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from unipi_jax.envs import core, robot
+from unipi_jax.envs import mujoco_reference, robot
 
 B = 4
 
@@ -41,7 +41,7 @@ def test_step_matches_mj_step(env, fns):
     action = np.concatenate([q, np.zeros((B, 1))], axis=1).astype(np.float32)
     state = step(state, action)
     for b, (m, d) in enumerate(refs):
-      core.mujoco_step(env, m, d, action[b])
+      mujoco_reference.mujoco_step(env, m, d, action[b])
       qpos = np.asarray(state.data.qpos[b])
       np.testing.assert_allclose(qpos[arm], d.qpos[arm], atol=1e-5)
       arm_geoms = list(env.scene.arm_geoms)
@@ -75,7 +75,7 @@ def test_held_block_matches_mj_step(env, fns):
   for _ in range(2):
     state = step(state, action)
     for b, (m, d) in enumerate(refs):
-      core.mujoco_step(env, m, d, action[b], attached=1, attach_pos=np.asarray(apos),
+      mujoco_reference.mujoco_step(env, m, d, action[b], attached=1, attach_pos=np.asarray(apos),
                        attach_quat=np.asarray(aquat))
       held = slice(env.scene.block_qpos_adr[1], env.scene.block_qpos_adr[1] + 7)
       np.testing.assert_allclose(np.asarray(state.data.qpos[b])[:6], d.qpos[:6], atol=1e-5)

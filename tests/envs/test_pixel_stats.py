@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from unipi_jax.envs import core, pixel_stats, render, render_bench, scene
+from unipi_jax.envs import core, projection, render, render_bench, scene
 
 
 def _down(fovy, h_cam=1.0):
@@ -18,28 +18,28 @@ def _down(fovy, h_cam=1.0):
 def test_cm_per_px_straight_down():
   # Looking straight down the table maps linearly onto the image: every pixel is 2 h tan(fovy/2) / H.
   cfg = _down(90.0)
-  cm, _ = pixel_stats.max_cm_per_px(cfg, 48, 64)
+  cm, _ = projection.max_cm_per_px(cfg, 48, 64)
   assert cm == pytest.approx(100 * 2 * 1.0 * 1.0 / 48, rel=1e-4)  # 4.1667 cm
-  assert pixel_stats.max_cm_per_px(cfg, 96, 128)[0] == pytest.approx(100 * 2 / 96, rel=1e-4)
+  assert projection.max_cm_per_px(cfg, 96, 128)[0] == pytest.approx(100 * 2 / 96, rel=1e-4)
 
 
 def test_block_footprint_straight_down():
   # tan(fovy/2) = 0.25: the top face of a block under the camera (2 * 0.02 m, 0.96 m away) is
   # 0.04 / (0.96 * 2 * 0.25 / 48) = 4.0 px across and 16 px^2; blocks off the axis also show sides.
   cfg = _down(2 * np.degrees(np.arctan(0.25)))
-  fp = pixel_stats.block_footprint_px(cfg, 48, 64, grid=9, yaws=7)
+  fp = projection.block_footprint_px(cfg, 48, 64, grid=9, yaws=7)
   assert fp["min_width_px"] == pytest.approx(4.0, rel=1e-6)
   assert fp["min_area_px"] == pytest.approx(16.0, rel=1e-6)
 
 
 def test_default_camera_meets_the_standard():
   cfg = core.EnvConfig()
-  fp = pixel_stats.block_footprint_px(cfg, 48, 64)
+  fp = projection.block_footprint_px(cfg, 48, 64)
   assert fp["min_width_px"] >= 4.0 and fp["min_area_px"] >= 16.0
-  assert pixel_stats.max_cm_per_px(cfg, 48, 64)[0] <= 1.5
-  assert pixel_stats.workspace_fraction(cfg, 48, 64) >= 0.75
+  assert projection.max_cm_per_px(cfg, 48, 64)[0] <= 1.5
+  assert projection.workspace_fraction(cfg, 48, 64) >= 0.75
   # image-right is +y and the camera looks towards -x (so relation words keep their meaning)
-  _, rot = pixel_stats.camera_frame(cfg)
+  _, rot = projection.camera_frame(cfg)
   assert rot[1, 0] > 0.99 and -rot[0, 2] < -0.2
 
 

@@ -129,8 +129,8 @@ def test_bad_input_raises():
 
 def test_benchmark_render_runs():
   model = mujoco.MjModel.from_xml_string(TINY.format(cam="0 0 2"))
-  row = render.benchmark_render(4, 8, 8, mj_model=model, iters=1, camera="top", distinct=2,
-                                shadows=False)
+  row = render_bench.benchmark_render(4, 8, 8, mj_model=model, iters=1, camera="top",
+                                      distinct=2, shadows=False)
   assert row["frames_per_s"] > 0 and row["batch"] == 4 and row["ngeom"] == model.ngeom
 
 

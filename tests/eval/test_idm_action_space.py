@@ -7,7 +7,8 @@ import pytest
 
 from experiments.configs import idm as idm_config
 from unipi_jax.data import writer
-from unipi_jax.envs import language, robot
+from unipi_jax.envs import robot
+from unipi_jax.envs.tasks.paint_place import language
 from unipi_jax.eval import agent as agent_lib
 from unipi_jax.eval import rollout
 from unipi_jax.planning import policy

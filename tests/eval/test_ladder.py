@@ -16,8 +16,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from unipi_jax import atomic
 from unipi_jax.data import generate, store
-from unipi_jax.envs import oracle, robot
+from unipi_jax.envs import robot
+from unipi_jax.envs.tasks.paint_place import oracle
 from unipi_jax.eval import ladder, metrics, runner
 from unipi_jax.planning import actions as actions_lib
 
@@ -34,9 +36,9 @@ def env():
 def workdir(env, tmp_path_factory):
   wd = str(tmp_path_factory.mktemp("ladder"))
   os.makedirs(os.path.join(wd, "data"))
-  store.write_json(os.path.join(wd, "data", store.MANIFEST), {
+  atomic.write_json(os.path.join(wd, "data", store.MANIFEST), {
       "env": "paint_place", "config": {"env_config": generate._jsonable(
-          dataclasses.asdict(env.config))}})
+          dataclasses.asdict(env.config))}}, sort_keys=True)
   return wd
 
 
@@ -252,7 +254,6 @@ def test_planner_probe_with_a_frozen_stand_in(env):
   b = 4
   goals = rollout.sample_goals(env.split.goals("seen"), b, seed=3)
   text = {"text_ids": jnp.ones((b, 3), jnp.int32), "text_mask": jnp.ones((b, 3), bool)}
-  env.renderer
   fn = jax.jit(lambda goal, keys: ladder.planner_probe(
       env, agent, {"coarse": {}}, goal, keys, text, text,
       oracle_action=lambda st: oracle.oracle_action(env, st)))
@@ -268,7 +269,7 @@ def test_planner_probe_with_a_frozen_stand_in(env):
 
 def test_every_evaluation_writes_the_failure_breakdown(tmp_path):
   """runner.evaluate with a fake policy whose episodes stop at known stages."""
-  from unipi_jax.envs import language
+  from unipi_jax.envs.tasks.paint_place import language
   from unipi_jax.eval import rollout
   stages = ("grasped", "painted", "regrasped", "placed", "success")
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from unipi_jax.data import generate
-from unipi_jax.envs import language, oracle
+from unipi_jax.envs.tasks.paint_place import language, oracle
 from unipi_jax.eval import rollout, runner
 from unipi_jax.planning import policy
 
@@ -16,7 +16,6 @@ SEED, B = 3, 4
 @pytest.fixture(scope="module")
 def env():
   env = generate.make_env("paint_place", "seen", (24, 32), num_blocks=3, num_bowls=2)
-  env.renderer  # built outside any trace, shared by the two jitted functions below
   return env
 
 

@@ -5,7 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from unipi_jax.envs import oracle, robot
+from unipi_jax.envs import robot
+
+from unipi_jax.envs.tasks.paint_place import oracle
 from unipi_jax.planning import actions as A
 from unipi_jax.planning import policy as Pol
 

@@ -14,7 +14,7 @@ import pytest
 
 from unipi_jax import locks
 from unipi_jax.data import writer
-from unipi_jax.envs import language
+from unipi_jax.envs.tasks.paint_place import language
 from unipi_jax.training import checkpoint, loop, metrics
 
 

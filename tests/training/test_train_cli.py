@@ -9,7 +9,7 @@ import pytest
 
 from experiments import train as train_cli
 from unipi_jax.data import writer
-from unipi_jax.envs import language
+from unipi_jax.envs.tasks.paint_place import language
 from unipi_jax.training import load_trained, train_and_evaluate
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))

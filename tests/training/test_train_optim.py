@@ -3,13 +3,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from unipi_jax.training.optim import make_optimizer, make_schedule
+from unipi_jax.training.optim import make_optimizer, lr_schedule
 
 
 def test_linear_warmup_then_constant(helpers):
   c = helpers.idm_cfg()
   c.optim.lr, c.optim.warmup_steps = 1e-3, 4
-  lr = make_schedule(c)
+  lr = lr_schedule(c)
   # lr * min(step, 4) / 4: 0, 0.25e-3, 0.5e-3, 0.75e-3, then 1e-3 for good.
   got = [float(lr(s)) for s in range(7)]
   np.testing.assert_allclose(got, [0, 2.5e-4, 5e-4, 7.5e-4, 1e-3, 1e-3, 1e-3], rtol=1e-6)
@@ -19,7 +19,7 @@ def test_cosine_decay_after_warmup(helpers):
   c = helpers.idm_cfg()
   c.optim.lr, c.optim.warmup_steps, c.optim.decay = 1.0, 2, "cosine"
   c.train.num_steps = 6
-  lr = make_schedule(c)
+  lr = lr_schedule(c)
   # after warm-up: 0.5 * (1 + cos(pi * k / 4)) for k = 0..4
   np.testing.assert_allclose([float(lr(s)) for s in (2, 4, 6)], [1.0, 0.5, 0.0], atol=1e-6)
 
@@ -39,7 +39,7 @@ def test_bad_decay_is_refused(helpers):
   c = helpers.idm_cfg()
   c.optim.decay = "linear"
   with pytest.raises(ValueError, match="optim.decay='linear'"):
-    make_schedule(c)
+    lr_schedule(c)
 
 
 def test_ema_decay_warmup_hand_values():

@@ -5,7 +5,7 @@ import pytest
 from jax.sharding import PartitionSpec as P
 
 from unipi_jax.training import batches, loop, sharding
-from unipi_jax.training.modules import ConditionalVideoModel
+from unipi_jax.models import ConditionalVideoModel
 
 
 def test_fsdp_spec_picks_largest_divisible_axis():

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from unipi_jax.data import store
-from unipi_jax.envs import language
+from unipi_jax.envs.tasks.paint_place import language
 
 
 class DemoDataset:

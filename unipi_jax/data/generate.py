@@ -5,13 +5,15 @@ Episode ``i`` of a dataset with seed ``s`` always uses the key
 resumed or re-batched run writes identical episodes.
 """
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from unipi_jax.data import writer
-from unipi_jax.envs import language, oracle, registry
+from unipi_jax.envs import registry
+from unipi_jax.envs.tasks.paint_place import language
 
 
 COLLECT_MODES = ("scan", "carry")
@@ -32,7 +34,7 @@ def episode(env, rng, goal, length, collect="scan"):
   state = env.reset(rng, goal)
   if collect == "scan":
     def body(s, _):
-      a = oracle.oracle_action(env, s)
+      a = env.oracle_action(s)
       return env.step(s, a), (env.render(s), env.arm_qpos(s), a)
 
     final, (frames, qpos, actions) = jax.lax.scan(body, state, None, length=length)
@@ -45,7 +47,7 @@ def episode(env, rng, goal, length, collect="scan"):
 
     def body(carry, _):
       s, t, (f, q, acts) = carry
-      a = oracle.oracle_action(env, s)
+      a = env.oracle_action(s)
       put = lambda buf, x: jax.lax.dynamic_update_index_in_dim(buf, x.astype(buf.dtype), t, 0)
       return (env.step(s, a), t + 1, (put(f, env.render(s)), put(q, env.arm_qpos(s)),
                                       put(acts, a))), None
@@ -58,20 +60,17 @@ def episode(env, rng, goal, length, collect="scan"):
           "qpos": qpos.astype(jnp.float32), "goal": state.task.goal, "success": env.success(final)}
 
 
+@functools.lru_cache(maxsize=8)
 def make_batch_fn(env, length, collect="scan"):
   """``fn(seed_key, indices int32[B], goals int32[B, 4]) -> dict`` = jit(vmap(episode)).
 
-  Episode ``i`` runs from ``fold_in(seed_key, i)``. Built once per (env, length, collect)
-  and reused.
+  Episode ``i`` runs from ``fold_in(seed_key, i)``. Cached per (env, length, collect),
+  so that writing several datasets from one env compiles once.
   """
-  cache = env.__dict__.setdefault("_generate_batch_fns", {})
-  env.renderer  # built eagerly: constructing it inside the traced scan would leak tracers
-  if (length, collect) not in cache:
-    def batch(key, indices, goals):
-      keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(indices)
-      return jax.vmap(lambda k, g: episode(env, k, g, length, collect))(keys, goals)
-    cache[length, collect] = jax.jit(batch)
-  return cache[length, collect]
+  def batch(key, indices, goals):
+    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(indices)
+    return jax.vmap(lambda k, g: episode(env, k, g, length, collect))(keys, goals)
+  return jax.jit(batch)
 
 
 def sample_goals(goals, place_fraction, seed, indices):
@@ -79,8 +78,7 @@ def sample_goals(goals, place_fraction, seed, indices):
 
   Deterministic per (seed, episode index), independent of batching.
   """
-  place = goals[goals[:, 0] == language.PLACE]
-  rel = goals[goals[:, 0] == language.RELATION]
+  place, rel = language.by_kind(goals)
   out = np.empty((len(indices), language.GOAL_SIZE), np.int32)
   for j, i in enumerate(indices):
     rng = np.random.default_rng([seed, int(i), 1])
@@ -102,7 +100,6 @@ def parse_resolution(text):
 
 def check_demo_env(env_name):
   """ValueError unless environment `env_name` has instructions (a seen/novel split) for demos."""
-  from unipi_jax.envs import registry
   if not hasattr(registry.make_config(env_name), "split"):
     ok = [n for n in registry.names() if hasattr(registry.make_config(n), "split")]
     raise ValueError(f"--task {env_name!r}: this environment has no instructions (no seen/novel "
@@ -158,7 +155,7 @@ def write_episodes(env, env_name, split, episodes, out_dir, seed=0, *, batch_siz
                    frame_stride=1):
   """``generate`` for an already built env (its compiled batch function is reused)."""
   length = env.config.episode_length
-  oracle.check_episode_length(length)
+  env.check_demo_length(length)
   if frame_stride < 1 or length % frame_stride:
     raise ValueError(f"frame_stride={frame_stride} must be >= 1 and divide episode_length={length}")
   if batch_size < 1:

@@ -41,11 +41,6 @@ def sha256_file(path, chunk=1 << 22):
   return h.hexdigest()
 
 
-def write_json(path, obj):
-  """Writes JSON atomically (temporary file, fsync, rename)."""
-  atomic.write_json(path, obj, sort_keys=True)
-
-
 def read_json(path):
   with open(path) as f:
     return json.load(f)

@@ -9,9 +9,9 @@ import re
 
 import tqdm
 
-from unipi_jax import locks
+from unipi_jax import atomic, locks
 from unipi_jax.data import store
-from unipi_jax.envs import language
+from unipi_jax.envs.tasks.paint_place import language
 
 
 def _same_run(m, env, split, config, episodes, episodes_per_shard):
@@ -79,13 +79,13 @@ def _write_locked(out_dir, make_shard, *, env, split, config, episodes, episodes
     if "success" in arrays:
       entry["successes"] = int(arrays["success"].sum())
     manifest["shards"][i] = entry
-    store.write_json(os.path.join(out_dir, store.MANIFEST), manifest)
+    atomic.write_json(os.path.join(out_dir, store.MANIFEST), manifest, sort_keys=True)
     bar.update(sizes[i])
   bar.close()
   manifest["complete"] = True
   if all("successes" in e for e in manifest["shards"]):
     manifest["success_rate"] = sum(e["successes"] for e in manifest["shards"]) / episodes
-  store.write_json(os.path.join(out_dir, store.MANIFEST), manifest)
+  atomic.write_json(os.path.join(out_dir, store.MANIFEST), manifest, sort_keys=True)
   return manifest
 
 
@@ -103,5 +103,5 @@ def _start_manifest(out_dir, env, split, config, episodes, episodes_per_shard, o
       os.remove(f)
   m = store.new_manifest(env=env, split=split, config=config, episodes=episodes,
                          episodes_per_shard=episodes_per_shard, specs=None)
-  store.write_json(path, m)
+  atomic.write_json(path, m, sort_keys=True)
   return m

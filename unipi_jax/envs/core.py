@@ -29,9 +29,11 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
+from unipi_jax.envs import render as render_lib
 from unipi_jax.envs import robot
-from unipi_jax.envs.precision import MATMUL_PRECISIONS, full_precision
 from unipi_jax.envs import scene as scene_lib
+from unipi_jax.envs.precision import MATMUL_PRECISIONS, full_precision
+from unipi_jax.envs.projection import check_block_floor
 from unipi_jax.envs.robot import mat_to_quat, quat_mul, quat_to_mat, yaw_quat
 from unipi_jax.envs.scene import sample_positions
 
@@ -54,7 +56,7 @@ class EnvConfig(scene_lib.SceneConfig):
     min_block_px: size floor checked by `validate` (host-side, before any compile): a resting
       block anywhere in the workspace must project at least this many pixels across, and its
       square in area, at 48 rows; the floor scales with height / 48 at other heights (see
-      `pixel_stats.check_block_floor`). 0 skips the check.
+      `projection.check_block_floor`). 0 skips the check.
     matmul_precision: precision of the float32 matmuls in reset/step and the oracle
       ("float32", or "default" for JAX's platform default, TF32 on recent GPUs,
       "tensorfloat32", "bfloat16"); see `unipi_jax.envs.precision`.
@@ -85,8 +87,7 @@ class EnvConfig(scene_lib.SceneConfig):
         raise ValueError(f"{type(self).__name__}.{name}={v!r}: expected a positive number")
     if not isinstance(self.min_block_px, (int, float)) or self.min_block_px < 0:
       raise ValueError(f"{type(self).__name__}.min_block_px={self.min_block_px!r}: expected a number >= 0")
-    from unipi_jax.envs import pixel_stats  # noqa: PLC0415 (numpy only)
-    pixel_stats.check_block_floor(self, self.height, self.width, self.min_block_px)
+    check_block_floor(self, self.height, self.width, self.min_block_px)
 
   @property
   def control_dt(self):
@@ -130,7 +131,9 @@ class Env:
     mj_model: mujoco.MjModel (rebuild any state with `to_mujoco`).
     mjx_model: mjx.Model on the default device.
     scene: SceneInfo (static index arrays).
-    render_cfg: RenderConfig for `render` (built on first use).
+    render_cfg: RenderConfig of the "front" camera at the config's resolution.
+    renderer: the ray caster's static arrays (`render.make_renderer`), built here so that
+      no trace ever builds it.
   """
   config_cls = EnvConfig
 
@@ -148,8 +151,9 @@ class Env:
     self.mjx_model = mjx.put_model(self.mj_model)
     self._data0 = mjx.make_data(self.mjx_model)
     self._rgba0 = np.asarray(self.mj_model.geom_rgba, np.float32)
-    self._renderer = None
-    self._render_cfg = None
+    self.render_cfg = render_lib.RenderConfig(height=config.height, width=config.width,
+                                              camera="front", supersample=config.supersample)
+    self.renderer = render_lib.make_renderer(self.mj_model, self.render_cfg)
     s = self.scene
     self._arm = np.asarray(s.arm_qpos_adr)
     self._arm_v = np.asarray(s.arm_qvel_adr)
@@ -285,27 +289,22 @@ class Env:
     del prev, action
     return state
 
+  def oracle_action(self, state):
+    """float[7] action of the task's scripted demonstrator for one unbatched state.
+
+    Tasks with demonstrations override this (and `check_demo_length`); the bare
+    scene has no oracle.
+    """
+    raise NotImplementedError(f"{type(self).__name__} has no scripted oracle")
+
+  def check_demo_length(self, length):
+    """ValueError if demos of `length` control steps cannot hold the oracle's schedule."""
+    raise NotImplementedError(f"{type(self).__name__} has no scripted oracle")
+
   # ---- observation --------------------------------------------------------
-
-  @property
-  def render_cfg(self):
-    if self._render_cfg is None:
-      from unipi_jax.envs import render as render_lib
-      self._render_cfg = render_lib.RenderConfig(height=self.config.height,
-                                                 width=self.config.width, camera="front",
-                                                 supersample=self.config.supersample)
-    return self._render_cfg
-
-  @property
-  def renderer(self):
-    if self._renderer is None:
-      from unipi_jax.envs import render as render_lib
-      self._renderer = render_lib.make_renderer(self.mj_model, self.render_cfg)
-    return self._renderer
 
   def render_output(self, state):
     """The renderer's full output (rgb, depth, seg) for one state (vmappable)."""
-    from unipi_jax.envs import render as render_lib
     d = state.data
     return render_lib.render(self.renderer, d.geom_xpos, d.geom_xmat, state.geom_rgba)
 
@@ -341,48 +340,3 @@ class Env:
     d.mocap_quat[:] = np.asarray(state.data.mocap_quat)
     mujoco.mj_forward(m, d)
     return m, d
-
-
-def mujoco_step(env, m, d, action, attached=-1, attach_pos=None, attach_quat=None):
-  """Host reference of `Env.step` in the C engine (mujoco.mj_step), in place on d.
-
-  Same joint path and held-block overwrite as the MJX step, for a given held
-  block (no attach search: suction tests cover that). Used by the parity test
-  and the CPU benchmark.
-  """
-  c, s = env.config, env.scene
-  arm = np.asarray(s.arm_qpos_adr)
-  q_now = d.qpos[arm].copy()
-  target = np.asarray(action[:6], np.float64)
-  delta = target - q_now
-  scale = min(1.0, c.max_joint_speed * c.control_dt / max(np.max(np.abs(delta)), 1e-9))
-  vel = delta * scale / c.control_dt
-
-  def hold(q):
-    d.qpos[arm] = q
-    if attached >= 0:
-      tip, rot = robot.fk_np(q)
-      adr, vadr = s.block_qpos_adr[attached], s.block_qvel_adr[attached]
-      d.qpos[adr:adr + 3] = tip + rot @ np.asarray(attach_pos)
-      d.qpos[adr + 2] = max(d.qpos[adr + 2], c.block_half)
-      quat = np.zeros(4)
-      mujoco.mju_mat2Quat(quat, rot.ravel())
-      mujoco.mju_mulQuat(quat, quat, np.asarray(attach_quat, np.float64))
-      d.qpos[adr + 3:adr + 7] = quat
-      d.qvel[vadr:vadr + 6] = 0.0
-
-  for k in range(c.substeps):
-    q = q_now + (k + 1) / c.substeps * delta * scale
-    d.qvel[np.asarray(s.arm_qvel_adr)] = vel
-    hold(q)
-    mujoco.mj_step(m, d)
-  hold(q_now + delta * scale)
-  mujoco.mj_kinematics(m, d)
-
-
-def _register():
-  from unipi_jax.envs import registry
-  registry.register("blocks", Env)
-
-
-_register()

@@ -1,12 +1,17 @@
 """Environment registry: `make(name, **overrides)`, `register(name, cls)`, `names()`.
 
-Each registered class carries `config_cls`, a frozen dataclass of defaults;
-`make` replaces the given fields and rejects unknown ones before building
-anything.
+The built-in environments are an explicit table (`BUILTIN`), as in MuJoCo
+Playground and Brax; `register` adds a user's own. Each class carries
+`config_cls`, a frozen dataclass of defaults; `make` replaces the given fields
+and rejects unknown ones before building anything.
 """
 import dataclasses
 
-_REGISTRY = {}
+from unipi_jax.envs import core
+from unipi_jax.envs.tasks.paint_place import PaintPlaceEnv
+
+BUILTIN = {"blocks": core.Env, "paint_place": PaintPlaceEnv}
+_REGISTRY = dict(BUILTIN)
 
 
 def register(name, cls):
@@ -19,7 +24,6 @@ def register(name, cls):
 
 def names():
   """Sorted registered environment names."""
-  _load_builtin()
   return sorted(_REGISTRY)
 
 
@@ -42,17 +46,6 @@ def make(name, **overrides):
 
 
 def _lookup(name):
-  _load_builtin()
   if name not in _REGISTRY:
     raise ValueError(f"unknown environment {name!r}; expected one of {sorted(_REGISTRY)}")
   return _REGISTRY[name]
-
-
-def _load_builtin():
-  """Imports the modules that register the built-in environments."""
-  from unipi_jax.envs import core  # noqa: F401  (registers "blocks")
-  try:
-    import unipi_jax.envs.tasks as tasks  # noqa: F401
-  except ImportError as e:
-    if "unipi_jax.envs.tasks" not in str(e):
-      raise

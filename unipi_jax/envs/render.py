@@ -520,12 +520,6 @@ def _check_inputs(r, geom_xpos, geom_xmat, geom_rgba):
 
 
 
-def benchmark_render(batch, height, width, **kwargs):
-  """Frames/s of `render` under jit(vmap); see `unipi_jax.envs.render_bench.benchmark_render`."""
-  from unipi_jax.envs import render_bench  # noqa: PLC0415 (render_bench imports this module)
-  return render_bench.benchmark_render(batch, height, width, **kwargs)
-
-
 def model_rgba(mj_model):
   """float32[ngeom, 4] colours as MuJoCo draws them: the material's rgba where a geom has one.
 

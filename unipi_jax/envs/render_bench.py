@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from unipi_jax.envs import registry
 from unipi_jax.envs import render as rd
 
 
@@ -110,8 +111,6 @@ def benchmark_render(batch, height, width, *, mj_model=None, states=None, iters=
 
 def env_states(env_name, n, seed=0):
   """(mj_model, (geom_xpos [n,G,3], geom_xmat [n,G,9], geom_rgba [n,G,4])) of n reset scenes of an env."""
-  from unipi_jax.envs import registry  # noqa: PLC0415
-
   env = registry.make(env_name, min_block_px=0)  # the renderer's own size is set by the benchmark
   st = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(seed), n))
   d = st.data

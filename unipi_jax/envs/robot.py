@@ -32,6 +32,7 @@ TIP_SITE = "tool_tip"
 
 # Elbow up, wrist down, tool pointing at the table near (0.45, 0, 0.25).
 HOME_Q = (0.0, -1.9, 1.9, -1.5708, -1.5708, 0.0)
+TOOL_YAW = -np.pi / 2  # the home pose's tool yaw (tool x along -y); demos keep it
 
 
 def _rz(t):

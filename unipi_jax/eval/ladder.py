@@ -10,7 +10,7 @@ figures and a one-line summary (`"line"`) that the main job's report lists.
                any UniPi policy with this executor.
   sensitivity  Replay success under joint noise (Gaussian sigma on the 6 joint
                targets) and a tool-tip bias in z (joint actions: IK of fk(q) + bias,
-               top-down at oracle.TOOL_YAW; tip actions: added to z). Table + PNG.
+               top-down at robot.TOOL_YAW; tip actions: added to z). Table + PNG.
   idm          The inverse dynamics alone, on the oracle's video of fresh scenes:
                tool-tip error (cm, forward kinematics) per oracle phase, suction
                accuracy on the frames where suction switches, and the idm_oracle
@@ -20,7 +20,7 @@ figures and a one-line summary (`"line"`) that the main job's report lists.
                fraction of plans in which the oracle's block moves.
 
 The failure breakdown (grasped -> painted -> regrasped -> placed -> success)
-is part of every policy's evaluation (`runner.evaluate`, from `Rollout.progress`).
+is part of every policy's evaluation (`harness.evaluate`, from `Rollout.progress`).
 
 Replay and sensitivity need only the data manifest (the environment); idm needs
 the IDM run, planner the planner (and TSR) runs. All rungs draw instructions and
@@ -29,20 +29,32 @@ scenes as the evaluation does (`rollout.sample_goals`, `rollout.episode_keys`).
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 import os
 import time
 from typing import Callable, Optional, Sequence
 
+import imageio.v2 as imageio
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from unipi_jax.eval import report, rollout as rollout_lib
+from unipi_jax import atomic
+from unipi_jax.envs.tasks.paint_place import oracle
+from unipi_jax.eval import agent as agent_lib
+from unipi_jax.eval import policies, report
+from unipi_jax.eval import rollout as rollout_lib
+from unipi_jax.eval import workdir as workdir_lib
+from unipi_jax.eval.replay import Perturbation, demo_labels, replay_setup, with_perturbation
+from unipi_jax.eval.trained import load_trained
+from unipi_jax.models.frames import to_float, to_uint8
+from unipi_jax.planning import actions as actions_lib
+from unipi_jax.planning import planner as planner_lib
+from unipi_jax.planning import policy as policy_lib
 
 RUNGS = ("replay", "sensitivity", "idm", "planner")
 LADDER_DIR = "ladder"
-NOISE_SALT = 0x5EED   # folded into an episode's key for its joint noise
 CHANGE_THRESHOLD = 16  # uint8 levels: a pixel "changes" when any channel moves by more
 
 
@@ -57,146 +69,9 @@ def check_rungs(rungs) -> tuple:
   return rungs
 
 
-@dataclasses.dataclass(frozen=True)
-class Perturbation:
-  """An error added to the replayed labels.
-
-  Attributes:
-    joint_noise: standard deviation (rad) of Gaussian noise on the 6 joint targets.
-    tip_bias_z: tool-tip offset in z (m), applied through IK for joint actions.
-  """
-  joint_noise: float = 0.0
-  tip_bias_z: float = 0.0
-
-  @property
-  def name(self) -> str:
-    if self.joint_noise and self.tip_bias_z:
-      return f"joint noise σ {self.joint_noise:g} rad, tip {1000 * self.tip_bias_z:+g} mm"
-    if self.joint_noise:
-      return f"joint noise σ {self.joint_noise:g} rad"
-    if self.tip_bias_z:
-      return f"tip {1000 * self.tip_bias_z:+g} mm (z)"
-    return "none"
-
-
 SENSITIVITY = (Perturbation(), Perturbation(tip_bias_z=0.005), Perturbation(tip_bias_z=0.01),
                Perturbation(joint_noise=0.005), Perturbation(joint_noise=0.01),
                Perturbation(joint_noise=0.02))
-
-
-def perturb_labels(labels: jax.Array, keys: jax.Array, joint_noise, tip_bias_z, space,
-                   ik_iterations: int = 12) -> jax.Array:
-  """Adds a tip bias in z and joint noise to plan-level labels float[B, N, dim]; pure.
-
-  joint_noise and tip_bias_z may be traced scalars (one program for all values).
-  Joint spaces: the biased target is IK(fk(q) + (0, 0, bias)) top-down at
-  `oracle.TOOL_YAW`, warm-started at q (q itself where the bias is 0), then
-  noise N(0, joint_noise^2) from fold_in(key_b, NOISE_SALT) on the 6 joints.
-  "tip": the bias is added to z; joint noise does not apply (ValueError when
-  it is a Python number > 0).
-  """
-  from unipi_jax.envs import oracle, robot
-  if space.is_tip:
-    if isinstance(joint_noise, (int, float)) and joint_noise > 0:
-      raise ValueError(f"joint_noise={joint_noise}: joint noise needs a joint action space, "
-                       f"not {space.name!r}")
-    return labels.at[..., 2].add(jnp.asarray(tip_bias_z, labels.dtype))
-  b, n = labels.shape[:2]
-  q = labels[..., :6]
-  rot = robot.top_down_rot(jnp.float32(oracle.TOOL_YAW))
-  dz = jnp.asarray(tip_bias_z, jnp.float32)
-
-  def bias_one(qi):
-    tip, _ = robot.fk(qi)
-    return robot.ik(tip + jnp.stack([0.0, 0.0, dz]), rot, qi, iterations=ik_iterations)
-
-  biased = jax.vmap(bias_one)(q.reshape(-1, 6).astype(jnp.float32)).reshape(q.shape)
-  q = jnp.where(dz != 0, biased.astype(q.dtype), q)
-  noise = jax.vmap(lambda k: jax.random.normal(jax.random.fold_in(k, NOISE_SALT), (n, 6)))(keys)
-  q = q + jnp.asarray(joint_noise, q.dtype) * noise.astype(q.dtype)
-  return jnp.concatenate([q, labels[..., 6:]], axis=-1)
-
-
-def demo_labels(controls: jax.Array, frame_stride: int, action_offset: int, num_actions: int):
-  """Plan-level demo actions float[B, num_actions, 7]: control step k * stride + offset."""
-  return controls[:, action_offset::frame_stride][:, :num_actions]
-
-
-def replay_episodes(env, goal: jax.Array, keys: jax.Array, joint_noise=0.0, tip_bias_z=0.0, *,
-                    num_actions: int, execution, action_offset: int, oracle_action: Callable,
-                    render: bool = True) -> rollout_lib.Rollout:
-  """B episodes replaying the demos' plan-level labels through the executor; pure.
-
-  The oracle runs from the reset of each scene (`env.reset(key, goal)`, as the
-  demos do) for num_actions * frame_stride control steps; its actions at steps
-  k * frame_stride + action_offset are the labels the IDM is trained on, turned
-  into `execution.action_space` targets, perturbed (`perturb_labels`) and
-  executed open-loop from the same reset. With `render`, frames (x0 then one
-  per plan action) and the oracle's video (as `plans`) are recorded for GIFs;
-  without, both have no frames (the rung's physics only).
-  """
-  from unipi_jax.planning import planner as planner_lib
-  from unipi_jax.planning import policy as policy_lib
-  stride = int(execution.frame_stride)
-  if not 0 <= action_offset < stride:
-    raise ValueError(f"action_offset={action_offset}; expected 0 <= offset < frame_stride={stride}")
-  steps = num_actions * stride
-  states = jax.vmap(env.reset)(keys, goal)
-  h, w = env.config.height, env.config.width
-  if render:
-    ref = rollout_lib.oracle_episodes(env, goal, keys, num_steps=steps, frame_stride=stride,
-                                      oracle_action=oracle_action)
-    controls, video = ref.controls, ref.frames
-  else:
-    def control(st, _):
-      a = jax.vmap(oracle_action)(st)
-      return jax.vmap(env.step)(st, a), a
-    _, acts = jax.lax.scan(control, states, None, length=steps)
-    controls, video = jnp.swapaxes(acts, 0, 1), jnp.zeros((goal.shape[0], 0, h, w, 3), jnp.uint8)
-  space = execution.space
-  labels = space.labels(demo_labels(controls, stride, action_offset, num_actions))
-  labels = perturb_labels(labels, keys, joint_noise, tip_bias_z, space)
-  observe = rollout_lib._observe(env) if render else (lambda st: jnp.zeros((goal.shape[0], 0)))
-  final, _, frames, sent = policy_lib.execute_actions(
-      jax.vmap(env.step), states, jax.vmap(env.arm_qpos)(states), labels, execution, observe)
-  if render:
-    frames = jnp.concatenate([video[:, :1], planner_lib.to_uint8_frames(frames)], axis=1)
-    plans = video[:, None, 1:]
-  else:
-    frames = plans = jnp.zeros((goal.shape[0], 0, h, w, 3), jnp.uint8)
-    plans = plans[:, None]
-  return rollout_lib.Rollout(success=jax.vmap(env.success)(final), goal=goal, frames=frames,
-                             plans=plans, controls=sent,
-                             progress=rollout_lib.final_progress(env, final))
-
-
-def replay_episode_fn(env, execution, action_offset: int, num_actions: int,
-                      render: bool = True) -> rollout_lib.BoundJit:
-  """jit((noise, bias, goal, keys) -> Rollout), noise = bias = 0 bound (a BoundJit).
-
-  `with_perturbation(fn, p)` rebinds the noise and bias; the program is the same
-  for every perturbation (they are array arguments).
-  """
-  from unipi_jax.envs import oracle
-  execution = execution.validate()
-  if num_actions * execution.frame_stride > env.config.episode_length:
-    raise ValueError(f"num_actions={num_actions} x frame_stride={execution.frame_stride} exceeds "
-                     f"episode_length={env.config.episode_length}")
-  if not 0 <= action_offset < execution.frame_stride:
-    raise ValueError(f"action_offset={action_offset}; expected 0 <= offset < "
-                     f"frame_stride={execution.frame_stride}")
-  getattr(env, "renderer", None)   # build the renderer outside any trace
-  fn = jax.jit(lambda noise, bias, goal, keys: replay_episodes(
-      env, goal, keys, noise, bias, num_actions=num_actions, execution=execution,
-      action_offset=action_offset, oracle_action=lambda st: oracle.oracle_action(env, st),
-      render=render))
-  return rollout_lib.BoundJit(fn, (jnp.float32(0.0), jnp.float32(0.0)))
-
-
-def with_perturbation(fn: rollout_lib.BoundJit, p: Perturbation) -> rollout_lib.BoundJit:
-  if p.joint_noise < 0:
-    raise ValueError(f"joint_noise={p.joint_noise}; expected >= 0")
-  return rollout_lib.BoundJit(fn.fn, (jnp.float32(p.joint_noise), jnp.float32(p.tip_bias_z)))
 
 
 # ---- host-side summaries ------------------------------------------------------
@@ -217,7 +92,7 @@ def _run(fn, split, name, episodes, batch, seed):
 
 
 def _split_seed(seed, i):
-  return seed + 1000 * i   # runner.evaluate's per-split seeds: the same scenes
+  return seed + 1000 * i   # harness.evaluate's per-split seeds: the same scenes
 
 
 def sensitivity_table(rows: list, splits: Sequence[str]) -> str:
@@ -240,7 +115,6 @@ def bar_chart_png(labels: Sequence[str], values: Sequence[float], path: str, *,
   joint noise). Labels are not drawn (no font): the Markdown table beside the
   PNG names the bars in the same order.
   """
-  import imageio.v2 as imageio
   values = np.clip(np.nan_to_num(np.asarray(values, float)), 0.0, 1.0)
   n = len(values)
   width = gap + n * (bar + gap)
@@ -256,16 +130,10 @@ def bar_chart_png(labels: Sequence[str], values: Sequence[float], path: str, *,
     y0 = top + int(round((1 - v) * (height - 1)))
     img[y0:top + height, x0:x0 + bar] = colours[kind]
   img[top + height - 1, :] = 0
-  buf = _png_bytes(imageio, img)
-  report.atomic_write_bytes(path, buf)
-  return img
-
-
-def _png_bytes(imageio, img):
-  import io
   out = io.BytesIO()
   imageio.imwrite(out, img, format="png")
-  return out.getvalue()
+  atomic.write_bytes(path, out.getvalue())
+  return img
 
 
 def write_row(workdir: str, rung: str, row: dict) -> str:
@@ -273,7 +141,7 @@ def write_row(workdir: str, rung: str, row: dict) -> str:
   out = os.path.join(workdir, LADDER_DIR)
   os.makedirs(out, exist_ok=True)
   path = os.path.join(out, f"{rung}.json")
-  report.write_json(path, dict(row, rung=rung))
+  atomic.write_json(path, dict(row, rung=rung), allow_nan=False)
   return path
 
 
@@ -297,73 +165,14 @@ def report_section(workdir: str) -> Optional[str]:
 # ---- rungs on a workdir ---------------------------------------------------------
 
 def _workdir_env(workdir, dirs):
-  from unipi_jax.eval import runner
-  paths = runner._workdir_paths(workdir, dirs)
-  return paths, runner.env_from_dataset(paths[runner.DATA])
-
-
-def _idm_config(paths):
-  """The IDM run's config, or None where the workdir has no IDM run yet."""
-  from unipi_jax.eval import runner
-  from unipi_jax.training import checkpoint
-  d = paths[runner.IDM]
-  if not os.path.exists(os.path.join(d, checkpoint.CONFIG_FILE)):
-    return None
-  return checkpoint.read_config(d)
-
-
-def replay_setup(workdir: str, *, frame_stride: Optional[int] = None,
-                 action_offset: Optional[int] = None, action_space: Optional[str] = None,
-                 dirs: Optional[dict] = None, render: bool = True,
-                 action_mode: str = "interpolate"):
-  """(env, episode fn, settings) of the replay on `workdir`'s environment.
-
-  frame_stride, action_offset and the action space default to the workdir's IDM
-  run (its frame_gap, action_offset, action space), else 4, stride - 1 and the
-  joint-space action the demos store. The executor is open-loop with `action_mode`.
-  """
-  from unipi_jax.planning import policy as policy_lib
-  paths, env = _workdir_env(workdir, dirs)
-  cfg = _idm_config(paths)
-  key = (_manifest_text(paths), frame_stride, action_offset, action_space, render, action_mode,
-         None if cfg is None else cfg.to_json())
-  if key in _REPLAY_CACHE:   # one program for the replay and every perturbation
-    return _REPLAY_CACHE[key]
-  if cfg is not None:
-    frame_stride = frame_stride or int(cfg.idm.frame_gap)
-    action_offset = int(cfg.idm.action_offset) if action_offset is None else action_offset
-    if action_space is None:
-      from unipi_jax.planning import actions as actions_lib
-      action_space = actions_lib.space_of_config(cfg).name
-  frame_stride = frame_stride or 4
-  action_offset = frame_stride - 1 if action_offset is None else action_offset
-  execution = policy_lib.ExecutionConfig(frame_stride=frame_stride, action_mode=action_mode)
-  if action_space is not None:
-    execution = dataclasses.replace(execution, action_space=action_space)
-  execution = execution.validate()
-  n = -(-env.config.episode_length // frame_stride)
-  fn = replay_episode_fn(env, execution, action_offset, n, render=render)
-  settings = {"frame_stride": frame_stride, "action_offset": action_offset,
-              "action_space": execution.action_space, "plan_actions": n,
-              "execution": str(execution)}
-  _REPLAY_CACHE[key] = (env, fn, settings)
-  return env, fn, settings
-
-
-_REPLAY_CACHE: dict = {}
-
-
-def _manifest_text(paths):
-  from unipi_jax.data import store
-  from unipi_jax.eval import runner
-  with open(os.path.join(paths[runner.DATA], store.MANIFEST)) as f:
-    return f.read()
+  paths = workdir_lib.paths(workdir, dirs)
+  return paths, workdir_lib.env_from_dataset(paths[workdir_lib.DATA])
 
 
 def rung_replay(workdir: str, *, episodes: int = 256, batch_size: int = 64, seed: int = 0,
                 splits=("seen", "novel"), dirs=None, **kw) -> dict:
   """Rung a: success of the replayed demo labels per split, with the failure breakdown."""
-  env, fn, settings = replay_setup(workdir, dirs=dirs, render=False, **kw)
+  env, fn, settings = replay_setup(workdir_lib.paths(workdir, dirs), render=False, **kw)
   stages = tuple(getattr(env, "PROGRESS_STAGES", ()))
   success, breakdown, t0 = {}, {}, time.perf_counter()
   for i, name in enumerate(splits):
@@ -383,7 +192,7 @@ def rung_replay(workdir: str, *, episodes: int = 256, batch_size: int = 64, seed
 def rung_sensitivity(workdir: str, *, episodes: int = 256, batch_size: int = 64, seed: int = 0,
                      splits=("seen", "novel"), perturbations=SENSITIVITY, dirs=None, **kw) -> dict:
   """Rung b: replay success under each perturbation; table (Markdown) and PNG bar chart."""
-  env, fn, settings = replay_setup(workdir, dirs=dirs, render=False, **kw)
+  env, fn, settings = replay_setup(workdir_lib.paths(workdir, dirs), render=False, **kw)
   space_is_tip = settings["action_space"] == "tip"
   rows, t0 = [], time.perf_counter()
   for p in perturbations:
@@ -406,7 +215,7 @@ def rung_sensitivity(workdir: str, *, episodes: int = 256, batch_size: int = 64,
   mean = [np.mean(list(r["success"].values())) if r["success"] else 0.0 for r in rows]
   png = os.path.join(out_dir, "sensitivity.png")
   bar_chart_png([r["perturbation"] for r in rows], mean, png)
-  report.atomic_write_bytes(os.path.join(out_dir, "sensitivity.md"), (
+  atomic.write_bytes(os.path.join(out_dir, "sensitivity.md"), (
       f"# Replay success (%) under label errors ({episodes} scenes per split)\n\n{table}\n\n"
       f"![replay success per error, mean of the splits, in table order](sensitivity.png)\n"
   ).encode())
@@ -429,12 +238,10 @@ def idm_probe(env, idm_apply: Callable, idm_params, goal, keys, *, num_actions: 
   x_{(k+1) s}), the demo actions they should match float[B, N, 7] (control step
   k s + action_offset, see `label_steps`)).
   """
-  from unipi_jax.planning import planner as planner_lib
-  from unipi_jax.planning import policy as policy_lib
   stride = int(execution.frame_stride)
   ref = rollout_lib.oracle_episodes(env, goal, keys, num_steps=num_actions * stride,
                                     frame_stride=stride, oracle_action=oracle_action)
-  video = planner_lib.to_model_frames(ref.frames)
+  video = to_float(ref.frames)
   pred = policy_lib.infer_actions(idm_apply, idm_params, video[:, 0], video[:, 1:])
   return pred, demo_labels(ref.controls, stride, action_offset, num_actions)
 
@@ -451,8 +258,6 @@ def idm_metrics(pred: np.ndarray, demo: np.ndarray, steps: np.ndarray, space) ->
   (the labels' control steps, for `oracle.phase_at`). A switch frame is a label
   whose suction differs from the previous label's of the same episode.
   """
-  from unipi_jax.envs import oracle
-  from unipi_jax.planning import actions as actions_lib
   err = np.asarray(actions_lib.tip_error_cm(jnp.asarray(pred), jnp.asarray(demo), space))
   correct = np.asarray(actions_lib.suction_correct(jnp.asarray(pred), jnp.asarray(demo)))
   switch = np.asarray(actions_lib.suction_switches(jnp.asarray(demo[..., 6])))
@@ -475,30 +280,26 @@ def idm_metrics(pred: np.ndarray, demo: np.ndarray, steps: np.ndarray, space) ->
 def rung_idm(workdir: str, *, episodes: int = 256, batch_size: int = 64, seed: int = 0,
              splits=("seen", "novel"), dirs=None, idm_oracle_episodes: Optional[int] = None) -> dict:
   """Rung c: tip error per phase and suction accuracy on fresh scenes, plus idm_oracle success."""
-  from unipi_jax.envs import oracle
-  from unipi_jax.eval import runner
-  from unipi_jax.eval import agent as agent_lib
-  from unipi_jax.planning import actions as actions_lib
   paths, env = _workdir_env(workdir, dirs)
-  idm = agent_lib.load_model(paths[runner.IDM], (env.config.height, env.config.width, 3))
+  idm = load_trained(paths[workdir_lib.IDM],
+                     frame_shape=(env.config.height, env.config.width, 3))
   if idm.config.kind != "idm":
-    raise ValueError(f"{paths[runner.IDM]} is a {idm.config.kind!r} run; expected an inverse "
+    raise ValueError(f"{paths[workdir_lib.IDM]} is a {idm.config.kind!r} run; expected an inverse "
                      "dynamics run")
   space = actions_lib.space_of_config(idm.config)
   execution = agent_lib.idm_execution(idm)
-  n = runner.default_num_actions(env, execution.frame_stride)
+  n = policies.default_num_actions(env, execution.frame_stride)
   offset = int(idm.config.idm.action_offset)
-  getattr(env, "renderer", None)
-  idm_apply = rollout_lib.idm_pair_apply(idm.module, execution.action_space)
+  idm_apply = rollout_lib.idm_pair_apply(idm.model, execution.action_space)
   fn = rollout_lib.BoundJit(jax.jit(lambda p, goal, keys: idm_probe(
       env, idm_apply, p, goal, keys, num_actions=n, execution=execution, action_offset=offset,
-      oracle_action=lambda st: oracle.oracle_action(env, st))), (idm.params,))
+      oracle_action=env.oracle_action)), (idm.params,))
   t0, per_split = time.perf_counter(), {}
   for i, name in enumerate(splits):
     pred, demo = _run(fn, env.split, name, episodes, batch_size, _split_seed(seed, i))
     per_split[name] = idm_metrics(pred, demo, label_steps(n, execution.frame_stride, offset),
                                   space)
-  ev = runner.evaluate_workdir(
+  ev = policies.evaluate_workdir(
       workdir, policy="idm_oracle", episodes=idm_oracle_episodes or episodes,
       batch_size=batch_size, seed=seed, splits=tuple(splits), max_videos=0, dirs=dirs,
       out_dir=os.path.join(workdir, LADDER_DIR, "idm_oracle"))
@@ -571,7 +372,6 @@ def block_pixels(env, states) -> jax.Array:
 
 def planner_probe(env, agent, params, goal, keys, text, tsr_text, *, oracle_action: Callable):
   """(plans uint8[B, T, H, W, 3], oracle video at the plan times, x0, block mask); pure."""
-  from unipi_jax.planning import planner as planner_lib
   stride = agent.planner.frame_stride
   horizon = agent.planner.horizon
   ref = rollout_lib.oracle_episodes(env, goal, keys, num_steps=horizon * stride,
@@ -580,28 +380,25 @@ def planner_probe(env, agent, params, goal, keys, text, tsr_text, *, oracle_acti
   x0 = ref.frames[:, 0]
   r_plan = jax.random.fold_in(keys[0], 1 << 20)   # as rollout.unipi_episodes
   plan = planner_lib.sample_plan(params["coarse"], params.get("tsr"),
-                                 planner_lib.to_model_frames(x0), text, r_plan,
+                                 to_float(x0), text, r_plan,
                                  models=agent.planner, coarse=agent.coarse, tsr=agent.tsr,
                                  tsr_text=tsr_text)
-  return planner_lib.to_uint8_frames(plan), ref.frames[:, 1:], x0, block_pixels(env, states)
+  return to_uint8(plan), ref.frames[:, 1:], x0, block_pixels(env, states)
 
 
 def rung_planner(workdir: str, *, episodes: int = 64, batch_size: int = 16, seed: int = 0,
                  splits=("seen", "novel"), dirs=None, coarse_sampling=None, tsr_sampling=None,
                  use_tsr: bool = True) -> dict:
   """Rung d: plan quality against the oracle's video from the same reset."""
-  from unipi_jax.envs import oracle
-  from unipi_jax.eval import runner
   paths, env = _workdir_env(workdir, dirs)
-  _, encode, models, agent, _ = runner._unipi(
-      paths, env, coarse_sampling=coarse_sampling, tsr_sampling=tsr_sampling, execution=None,
-      num_actions=None, use_tsr=use_tsr)
+  built = policies.build_unipi(paths, env, policies.Options(
+      coarse_sampling=coarse_sampling or planner_lib.SampleConfig(), tsr_sampling=tsr_sampling,
+      use_tsr=use_tsr))
+  models, agent, encode = built.models, built.agent, built.encode
   params = {"coarse": models["planner"].params,
             "tsr": models["tsr"].params if models["tsr"] else None}
-  getattr(env, "renderer", None)
   fn = rollout_lib.BoundJit(jax.jit(lambda p, goal, keys, text, tsr_text: planner_probe(
-      env, agent, p, goal, keys, text, tsr_text,
-      oracle_action=lambda st: oracle.oracle_action(env, st))), (params,))
+      env, agent, p, goal, keys, text, tsr_text, oracle_action=env.oracle_action)), (params,))
   t0, per_split = time.perf_counter(), {}
   for i, name in enumerate(splits):
     s = _split_seed(seed, i)

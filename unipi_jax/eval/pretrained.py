@@ -13,12 +13,13 @@ Layout of an exported folder (e.g. `pretrained/paint_place/`):
   PROVENANCE.json           commit, command, card and date of the run that made them
   results.md                that run's results table
 
-`load(folder, frame_shape)` rebuilds the network from config.json, checks every
-array against the shapes its initialisation gives, and returns the same
-`LoadedModel` as a restored training run (`eval.agent.load_model` dispatches
-here when the folder holds a params.json), so the evaluation harness runs on
-an exported folder as on a workdir. A missing, corrupt or mismatched file is a
-ValueError naming the file.
+`eval.trained.load_trained(folder, frame_shape=...)` reads such a folder like a
+training run (it dispatches here when the folder holds a params.json): it
+rebuilds the network from config.json, checks every array against the shapes
+its initialisation gives (`read_params`), and returns the same `Trained`, so
+the evaluation harness runs on an exported folder as on a workdir. A missing,
+corrupt or mismatched file is a ValueError naming the file. `eval.export`
+writes such a folder from a workdir.
 """
 from __future__ import annotations
 
@@ -26,8 +27,6 @@ import hashlib
 import io
 import json
 import os
-import shutil
-from typing import Optional
 
 import jax
 import ml_dtypes
@@ -164,50 +163,3 @@ def read_params(folder: str, expected=None):
                        f"missing {missing}, unexpected {extra}, wrong shape {wrong}")
   return flat, int(index["step"])
 
-
-def _copy(src, dst):
-  os.makedirs(os.path.dirname(dst), exist_ok=True)
-  shutil.copyfile(src, dst + ".tmp")
-  os.replace(dst + ".tmp", dst)
-
-
-def export_workdir(workdir: str, out: str, *, provenance: dict, results_md: Optional[str] = None,
-                   dtype: str = "bfloat16", frame_shape=None,
-                   max_file_bytes: int = MAX_FILE_BYTES) -> dict:
-  """Exports the EMA parameters of `workdir`/{planner,tsr,idm} and its data manifest to `out`.
-
-  Returns {model: {"step", "params", "bytes"}} plus the total bytes written.
-  """
-  from unipi_jax.data import store
-  from unipi_jax.eval import agent as agent_lib
-  from unipi_jax.training import checkpoint, inputs as inputs_lib
-  manifest = store.read_json(os.path.join(workdir, "data", store.MANIFEST))
-  env_cfg = manifest["config"]["env_config"]
-  if frame_shape is None:
-    frame_shape = (int(env_cfg["height"]), int(env_cfg["width"]), 3)
-  summary, total = {}, 0
-  os.makedirs(out, exist_ok=True)
-  atomic.write_json(os.path.join(out, "data", store.MANIFEST),
-                    {"env": manifest["env"], "config": {"env_config": env_cfg},
-                     "episodes": manifest.get("episodes"),
-                     "success_rate": manifest.get("success_rate")}, sort_keys=True)
-  for kind in MODELS:
-    src = os.path.join(workdir, kind)
-    model = agent_lib.load_model(src, frame_shape)
-    dst = os.path.join(out, kind)
-    _copy(os.path.join(src, checkpoint.CONFIG_FILE), os.path.join(dst, checkpoint.CONFIG_FILE))
-    if os.path.exists(os.path.join(src, inputs_lib.TOKENIZER_FILE)):
-      _copy(os.path.join(src, inputs_lib.TOKENIZER_FILE), os.path.join(dst, inputs_lib.TOKENIZER_FILE))
-    index = write_params(dst, model.params, step=model.step, dtype=dtype,
-                         max_file_bytes=max_file_bytes)
-    size = sum(f["bytes"] for f in index["files"].values())
-    summary[kind] = {"step": model.step, "params": int(sum(np.prod(m["shape"]) for m in
-                                                          index["params"].values())),
-                     "bytes": size}
-    total += size
-  summary["total_bytes"] = total
-  atomic.write_json(os.path.join(out, PROVENANCE_FILE), dict(provenance, models=summary),
-                    sort_keys=True)
-  if results_md is not None:
-    atomic.write_bytes(os.path.join(out, RESULTS_FILE), results_md.encode())
-  return summary

@@ -16,14 +16,6 @@ import numpy as np
 from unipi_jax import atomic
 
 
-atomic_write_bytes = atomic.write_bytes
-
-
-def write_json(path: str, obj) -> None:
-  """Strict JSON (no NaN), indented, atomic."""
-  atomic.write_json(path, obj, allow_nan=False)
-
-
 def side_by_side(plan: np.ndarray, rollout: np.ndarray, gap: int = 2) -> np.ndarray:
   """uint8 [T, H, W, 3] plan and rollout -> uint8 [T, H, 2W + gap, 3] (white gap).
 
@@ -50,7 +42,7 @@ def write_gif(path: str, frames: np.ndarray, fps: float = 4.0) -> None:
   frames = np.asarray(frames, np.uint8)
   buf = io.BytesIO()
   imageio.mimsave(buf, list(frames), format="GIF", duration=1.0 / fps, loop=0)
-  atomic_write_bytes(path, buf.getvalue())
+  atomic.write_bytes(path, buf.getvalue())
 
 
 def write_plan_gifs(out_dir: str, prefix: str, first_frames: np.ndarray, plans: np.ndarray,

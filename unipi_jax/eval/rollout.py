@@ -24,7 +24,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from unipi_jax.envs import language
+from unipi_jax.envs.tasks.paint_place import language
+from unipi_jax.models.frames import to_float, to_uint8
+from unipi_jax.planning import actions as actions_lib
 from unipi_jax.planning import planner as planner_lib
 from unipi_jax.planning import policy as policy_lib
 
@@ -88,7 +90,7 @@ def sample_goals(goals: np.ndarray, num: int, seed: int, place_fraction: float =
   if goals.ndim != 2 or goals.shape[1] != language.GOAL_SIZE or not len(goals):
     raise ValueError(f"goals has shape {goals.shape}; expected [N >= 1, {language.GOAL_SIZE}]")
   rng = np.random.default_rng(seed)
-  place, rel = goals[goals[:, 0] == language.PLACE], goals[goals[:, 0] == language.RELATION]
+  place, rel = language.by_kind(goals)
   n_place = int(round(num * place_fraction)) if len(place) and len(rel) else (num if len(place) else 0)
   drawn = np.concatenate([place[rng.integers(0, max(len(place), 1), n_place)] if n_place else
                           np.zeros((0, language.GOAL_SIZE), np.int32),
@@ -114,7 +116,6 @@ def idm_pair_apply(idm_module, action_space: str = "joints_raw") -> Callable:
   The outputs are decoded into plan-level actions of `action_space` (the IDM
   run's `idm.action_space`, see `planning.actions`).
   """
-  from unipi_jax.planning import actions as actions_lib
   space = actions_lib.get_space(action_space)
 
   def apply(params, prev, nxt):
@@ -123,7 +124,7 @@ def idm_pair_apply(idm_module, action_space: str = "joints_raw") -> Callable:
 
 
 def _observe(env):
-  return lambda states: planner_lib.to_model_frames(jax.vmap(env.render)(states))
+  return lambda states: to_float(jax.vmap(env.render)(states))
 
 
 def unipi_episodes(env, agent: UniPiAgent, params: dict, goal: jax.Array, keys: jax.Array,
@@ -152,8 +153,8 @@ def unipi_episodes(env, agent: UniPiAgent, params: dict, goal: jax.Array, keys: 
   final, out = policy_lib.run_policy(fns, states, r_plan, num_actions=num_actions,
                                      cfg=agent.execution)
   return Rollout(success=jax.vmap(env.success)(final), goal=goal,
-                 frames=planner_lib.to_uint8_frames(out["frames"]),
-                 plans=planner_lib.to_uint8_frames(out["plans"]), controls=out["controls"],
+                 frames=to_uint8(out["frames"]),
+                 plans=to_uint8(out["plans"]), controls=out["controls"],
                  progress=final_progress(env, final))
 
 
@@ -202,7 +203,7 @@ def idm_oracle_episodes(env, idm_apply: Callable, idm_params, goal: jax.Array, k
   stride = int(execution.frame_stride)
   ref = oracle_episodes(env, goal, keys, num_steps=num_actions * stride, frame_stride=stride,
                         oracle_action=oracle_action)
-  video = planner_lib.to_model_frames(ref.frames)     # x0 = the same reset, rendered
+  video = to_float(ref.frames)     # x0 = the same reset, rendered
   states = jax.vmap(env.reset)(keys, goal)
   actions = policy_lib.infer_actions(idm_apply, idm_params, video[:, 0], video[:, 1:])
   final, _, frames, controls = policy_lib.execute_actions(
@@ -210,7 +211,7 @@ def idm_oracle_episodes(env, idm_apply: Callable, idm_params, goal: jax.Array, k
       _observe(env))
   frames = jnp.concatenate([video[:, :1], frames], axis=1)
   return Rollout(success=jax.vmap(env.success)(final), goal=goal,
-                 frames=planner_lib.to_uint8_frames(frames), plans=ref.frames[:, None, 1:],
+                 frames=to_uint8(frames), plans=ref.frames[:, None, 1:],
                  controls=controls, progress=final_progress(env, final))
 
 

@@ -1,6 +1,5 @@
 """Hierarchical video planning (coarse + temporal SR) and the inverse-dynamics policy."""
-from unipi_jax.planning.planner import (HostPlanner, PlannerModels, SampleConfig, sample_plan,
-                                        to_model_frames, to_uint8_frames)
+from unipi_jax.planning.planner import HostPlanner, PlannerModels, SampleConfig, sample_plan
 from unipi_jax.planning.policy import (EpisodeFns, ExecutionConfig, control_targets,
                                        execute_actions, frame_pairs, infer_actions, run_policy,
                                        segment_lengths)

@@ -13,7 +13,7 @@ so the dataset format does not depend on the space.
   * "tip": the tool-tip target position (x, y, z) in metres, normalised by a
     fixed affine of the workspace, plus a suction logit. The executor turns it
     into joint targets by IK with the tool pointing straight down at the
-    oracle's yaw (`oracle.TOOL_YAW`), as the demos keep it. Its label is
+    oracle's yaw (`robot.TOOL_YAW`), as the demos keep it. Its label is
     `robot.fk(joint target)[0]`. The wrist roll, which the images cannot show
     (the tool is symmetric), is not part of this output.
 

@@ -23,9 +23,9 @@ import numpy as np
 
 from unipi_jax import diffusion
 from unipi_jax.diffusion.guidance import null_text
+from unipi_jax.models.frames import to_float, to_uint8
 
 ApplyFn = Callable[[Any, jax.Array, jax.Array, dict], jax.Array]
-SAMPLERS = ("ddim", "ancestral")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,8 +81,8 @@ class SampleConfig:
   clip_x0: Optional[float] = 1.0
 
   def validate(self, name: str) -> "SampleConfig":
-    if self.sampler not in SAMPLERS:
-      raise ValueError(f"{name}.sampler={self.sampler!r}; expected one of {SAMPLERS}")
+    if self.sampler not in diffusion.SAMPLERS:
+      raise ValueError(f"{name}.sampler={self.sampler!r}; expected one of {diffusion.SAMPLERS}")
     if int(self.num_steps) < 1:
       raise ValueError(f"{name}.num_steps={self.num_steps!r}; expected an integer >= 1")
     if float(self.guidance_weight) < 0:
@@ -161,16 +161,6 @@ def sample_plan(coarse_params, tsr_params, first_frame, text, rng, *,
   return (video, coarse_video) if return_coarse else video
 
 
-def to_model_frames(frames_uint8: jax.Array) -> jax.Array:
-  """uint8 [0, 255] -> float32 [-1, 1]."""
-  return frames_uint8.astype(jnp.float32) / 127.5 - 1.0
-
-
-def to_uint8_frames(frames: jax.Array) -> jax.Array:
-  """float [-1, 1] -> uint8 [0, 255] (rounded, clipped)."""
-  return jnp.clip(jnp.round((frames + 1.0) * 127.5), 0, 255).astype(jnp.uint8)
-
-
 class HostPlanner:
   """Numpy in/out convenience wrapper around `sample_plan` (jits once per shape).
 
@@ -189,7 +179,7 @@ class HostPlanner:
     self.tokenize, self.tsr_tokenize = tokenize, tsr_tokenize or tokenize
     self.coarse, self.tsr = coarse.validate("coarse"), (tsr or coarse).validate("tsr")
     self._fn = jax.jit(lambda p, x0, text, tsr_text, rng: sample_plan(
-        p["coarse"], p.get("tsr"), to_model_frames(x0), text, rng,
+        p["coarse"], p.get("tsr"), to_float(x0), text, rng,
         models=self.models, coarse=self.coarse, tsr=self.tsr, tsr_text=tsr_text))
 
   def _text(self, tokenize, instructions):
@@ -215,5 +205,5 @@ class HostPlanner:
     video = self._fn(self.params, jnp.asarray(first_frame),
                      self._text(self.tokenize, instructions),
                      self._text(self.tsr_tokenize, instructions), jax.random.PRNGKey(seed))
-    video = np.asarray(to_uint8_frames(video))
+    video = np.asarray(to_uint8(video))
     return video[0] if single else video

@@ -19,7 +19,7 @@ Suction is on when the predicted value exceeds 0.5 (paper A.3).
 Action spaces (`planning.actions`). A joint-space action is the 6-joint target
 + suction above. A tool-tip action (`action_space="tip"`) is (x, y, z, suction):
 the executor first solves IK for the tip position with the tool pointing straight
-down at the demos' yaw (`oracle.TOOL_YAW`), warm-started from the previous joint
+down at the demos' yaw (`robot.TOOL_YAW`), warm-started from the previous joint
 target (at the first action: the current arm joints), then applies the
 interpolate/hold logic to that joint target.
 
@@ -105,7 +105,7 @@ def joint_targets(prev_target: jax.Array, action: jax.Array, cfg: ExecutionConfi
   """A plan-level action float[..., dim] -> its joint-space action float[..., 7].
 
   Joint spaces: the action itself. "tip": IK of the tip position with the tool
-  top-down at `oracle.TOOL_YAW`, warm-started from prev_target float[..., 6].
+  top-down at `robot.TOOL_YAW`, warm-started from prev_target float[..., 6].
   """
   space = cfg.space
   if action.shape[-1] != space.dim:
@@ -113,8 +113,8 @@ def joint_targets(prev_target: jax.Array, action: jax.Array, cfg: ExecutionConfi
                      f"{space.name!r} action space")
   if not space.is_tip:
     return action
-  from unipi_jax.envs import oracle, robot
-  rot = robot.top_down_rot(jnp.float32(oracle.TOOL_YAW))
+  from unipi_jax.envs import robot
+  rot = robot.top_down_rot(jnp.float32(robot.TOOL_YAW))
   solve = lambda tip, q0: robot.ik(tip, rot, q0, iterations=int(cfg.ik_iterations))
   lead = action.shape[:-1]
   q = jax.vmap(solve)(action[..., :3].reshape(-1, 3).astype(jnp.float32),

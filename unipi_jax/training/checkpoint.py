@@ -30,6 +30,7 @@ import orbax.checkpoint as ocp
 from unipi_jax import atomic, locks
 
 CONFIG_FILE = "config.json"
+META_FILE = "meta.json"   # the shapes the network depends on (`write_meta`)
 CHECKPOINT_DIR = "checkpoints"
 # Keys that may change between a run and its resumption.
 RESUMABLE_KEYS = ("train.num_steps", "train.log_every", "train.checkpoint_every",
@@ -62,8 +63,15 @@ def config_differences(old, new):
   return [(k, a.get(k, "<missing>"), b.get(k, "<missing>")) for k in keys]
 
 
-def write_json_atomic(path, obj):
-  atomic.write_json(path, obj, sort_keys=True)
+def write_meta(workdir, inputs):
+  """Records the shapes a run's network depends on (frame shape, T, text table shapes)."""
+  text = {k: list(v.shape[1:]) for k, v in inputs.train.items() if k.startswith("text")}
+  meta = {"frame_shape": list(inputs.frame_shape), "episode_len": inputs.episode_len,
+          "action_dim": int(inputs.train["actions"].shape[-1]), "text": text,
+          "vocab_size": inputs.tokenizer.vocab_size if inputs.tokenizer is not None else 0}
+  if jax.process_index() == 0:
+    atomic.write_json(os.path.join(workdir, META_FILE), meta, sort_keys=True)
+  return meta
 
 
 class WorkdirMismatchError(ValueError):
@@ -154,7 +162,7 @@ def write_config(workdir, config):
   """Writes `workdir`/config.json (process 0)."""
   if jax.process_index() == 0:
     os.makedirs(workdir, exist_ok=True)
-    write_json_atomic(os.path.join(workdir, CONFIG_FILE), config_to_dict(config))
+    atomic.write_json(os.path.join(workdir, CONFIG_FILE), config_to_dict(config), sort_keys=True)
 
 
 def prepare_workdir(workdir, config, overwrite=False):

@@ -27,8 +27,7 @@ from unipi_jax import locks
 from unipi_jax.training import batches, checkpoint, inputs as inputs_lib, networks, sharding
 from unipi_jax.training import steps as steps_lib, videos
 from unipi_jax.training.metrics import MetricBuffer, MetricWriter, NonFiniteError
-from unipi_jax.training.optim import make_optimizer, make_schedule
-from unipi_jax.training.restore import write_meta
+from unipi_jax.training.optim import lr_schedule, make_optimizer
 
 
 @dataclasses.dataclass
@@ -62,12 +61,14 @@ def setup(config, workdir, *, model=None, episodes=None):
   inputs = inputs_lib.load_inputs(config, workdir, episodes)
   batches.check_config(config, inputs.episode_len)
   mesh = sharding.make_mesh(config)
-  model = networks.build_model(config, inputs) if model is None else model
+  vocab = inputs.tokenizer.vocab_size if inputs.tokenizer is not None else 0
+  model = networks.build_model(config, vocab) if model is None else model
   tx = make_optimizer(config)
-  init_fn = networks.make_init_fn(config, model, tx, networks.example_batch(config, inputs))
+  init_fn = networks.make_init_fn(
+      model, tx, networks.model_inputs(config, networks.example_batch(config, inputs)))
   abstract = jax.eval_shape(init_fn, jax.random.PRNGKey(config.seed))
   shardings = sharding.state_shardings(abstract, mesh, config)
-  train_step = steps_lib.make_train_step(config, model, make_schedule(config))
+  train_step = steps_lib.make_train_step(config, model, lr_schedule(config))
   return Run(config, workdir, inputs, mesh, model, abstract, shardings, init_fn, train_step)
 
 
@@ -205,7 +206,7 @@ def _start(config, workdir, overwrite, model, episodes):
       dataset_fingerprint(config.data.dir)
   if mode == "resume":
     run = setup(config, workdir, model=model, episodes=episodes)
-    write_meta(workdir, run.inputs)
+    checkpoint.write_meta(workdir, run.inputs)
     return run, data_id
   if jax.process_index() == 0:
     staging = os.path.join(workdir, f".staging-{os.getpid()}")
@@ -216,7 +217,7 @@ def _start(config, workdir, overwrite, model, episodes):
     staging = tempfile.mkdtemp(prefix="unipi_staging_")
   try:
     run = setup(config, staging, model=model, episodes=episodes)
-    write_meta(staging, run.inputs)
+    checkpoint.write_meta(staging, run.inputs)
     checkpoint.write_config(staging, config)
   except BaseException:
     shutil.rmtree(staging, ignore_errors=True)

@@ -4,23 +4,27 @@ planner / tsr: `ConditionalVideoModel(UNet3D, TextEncoder)` (the learned text
 encoder is trained jointly; its parameters sit under "text_encoder") or
 `ConditionalVideoModel(UNet3D, None)` with a frozen T5's cached embeddings.
 idm: `InverseDynamics` on frame pairs.
+
+The example inputs `init` needs come from a training batch (`example_batch` ->
+`model_inputs`) or, without a dataset, from the frame shape (`example_inputs`);
+both give the same parameter shapes.
 """
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from unipi_jax.models import ConditionalVideoModel, InverseDynamics, UNet3D, to_float
+from unipi_jax.models.configs import DTYPES, get_idm_config, get_unet_config
+from unipi_jax.planning.actions import space_of_config
+from unipi_jax.text.encoder import CONFIGS, TextEncoder
 from unipi_jax.training import batches
-from unipi_jax.training.modules import ConditionalVideoModel, to_float
 from unipi_jax.training.state import TrainState
 from unipi_jax.training.steps import video_cond
 
 
-def _dtype(name):
-  return {"float32": jnp.float32, "bfloat16": jnp.bfloat16}[name]
-
-
 def unet_config(config):
-  from unipi_jax.models.configs import get_unet_config
   overrides = dict(config.model.overrides)
   overrides = {k: v for k, v in overrides.items() if v is not None}
   if overrides.get("attention_impl") == "cudnn" and jax.default_backend() != "gpu":
@@ -33,28 +37,21 @@ def text_encoder(config, vocab_size):
   """The jointly trained encoder, or None for a frozen one (embeddings come cached)."""
   if config.text.encoder != "learned":
     return None
-  import dataclasses
-  from unipi_jax.text.encoder import CONFIGS, TextEncoder
   if config.text.preset not in CONFIGS:
     raise ValueError(f"text.preset={config.text.preset!r}; expected one of {sorted(CONFIGS)}")
   cfg = dataclasses.replace(CONFIGS[config.text.preset], vocab_size=max(vocab_size, 4),
                             max_len=max(config.text.max_len, CONFIGS[config.text.preset].max_len))
-  return TextEncoder(cfg, dtype=_dtype(config.text.dtype))
+  return TextEncoder(cfg, dtype=DTYPES[config.text.dtype])
 
 
-def build_model(config, inputs):
-  """The flax module trained by `config.kind`."""
+def build_model(config, vocab_size=0):
+  """The flax module trained by `config.kind` (`vocab_size`: the tokenizer's, video models)."""
   if config.kind == "idm":
-    from unipi_jax.models.configs import get_idm_config
-    from unipi_jax.models.idm import InverseDynamics
-    from unipi_jax.planning.actions import space_of_config
     overrides = {k: v for k, v in dict(config.model.overrides).items() if v is not None}
     overrides.setdefault("action_dim", space_of_config(config).dim)
     return InverseDynamics(get_idm_config(config.model.name, **overrides))
-  vocab = inputs.tokenizer.vocab_size if inputs.tokenizer is not None else 0
-  from unipi_jax.models.unet3d import UNet3D
   return ConditionalVideoModel(unet=UNet3D(unet_config(config)),
-                               text_encoder=text_encoder(config, vocab))
+                               text_encoder=text_encoder(config, vocab_size))
 
 
 def example_batch(config, inputs):
@@ -71,13 +68,38 @@ def model_inputs(config, batch):
   return (jnp.zeros_like(video), jnp.zeros(video.shape[:1]), video_cond(batch))
 
 
-def make_init_fn(config, model, tx, batch):
-  """`init(rng) -> TrainState`; jit it with out_shardings (see loop.py)."""
-  batch = jax.tree.map(np.asarray, batch)
+def example_inputs(config, frame_shape, text_dim=None):
+  """`model_inputs` of one all-zero example with frames of `frame_shape` (no dataset needed).
+
+  A frozen-encoder run (`text.encoder != "learned"`) takes cached embeddings of
+  width `text_dim`.
+  """
+  h, w, c = frame_shape
+  if config.kind == "idm":
+    return (jnp.zeros((1, 2, h, w, c)),)
+  t, length = config.video.num_frames, config.text.max_len
+  cond = {"first_frame": jnp.zeros((1, h, w, c)), "text_mask": jnp.ones((1, length), bool)}
+  if config.text.encoder == "learned":
+    cond["text_ids"] = jnp.zeros((1, length), jnp.int32)
+  elif text_dim is None:
+    raise ValueError(f"text.encoder={config.text.encoder!r}: the embedding width is needed "
+                     "(the run's meta.json records it)")
+  else:
+    cond["text"] = jnp.zeros((1, length, text_dim))
+  if config.kind == "tsr":
+    n_lo = t * config.video.stride // config.video.lowres_stride
+    cond["lowres"] = jnp.zeros((1, n_lo, h, w, c))
+  return (jnp.zeros((1, t, h, w, c)), jnp.zeros((1,)), cond)
+
+
+def make_init_fn(model, tx, args):
+  """`init(rng) -> TrainState` of `model` on the example `args`; jit it with out_shardings
+  (see loop.py), or `jax.eval_shape` it for the abstract state."""
+  args = jax.tree.map(np.asarray, args)
 
   def init(rng):
     r_params, r_dropout, r_train = jax.random.split(rng, 3)
-    args = model_inputs(config, jax.tree.map(jnp.asarray, batch))
-    params = model.init({"params": r_params, "dropout": r_dropout}, *args)["params"]
+    params = model.init({"params": r_params, "dropout": r_dropout},
+                        *jax.tree.map(jnp.asarray, args))["params"]
     return TrainState.create(params=params, tx=tx, rng=r_train)
   return init

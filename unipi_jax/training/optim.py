@@ -2,7 +2,7 @@
 import optax
 
 
-def make_schedule(config):
+def lr_schedule(config):
   """Learning rate per step: linear warm-up from 0 to `lr`, then constant or cosine.
 
   `lr(step) = lr * min(step, warmup_steps) / warmup_steps` during warm-up
@@ -29,7 +29,7 @@ def make_schedule(config):
 def make_optimizer(config):
   """`clip_by_global_norm(grad_clip)` then Adam(W) on the schedule above."""
   o = config.optim
-  schedule = make_schedule(config)
+  schedule = lr_schedule(config)
   if o.weight_decay:
     opt = optax.adamw(schedule, b1=o.b1, b2=o.b2, eps=o.eps, weight_decay=o.weight_decay)
   else:

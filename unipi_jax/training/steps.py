@@ -17,7 +17,7 @@ from unipi_jax.diffusion.guidance import TEXT_KEYS, drop_condition
 from unipi_jax.diffusion.objectives import diffusion_loss
 from unipi_jax.diffusion.schedules import cosine_schedule
 from unipi_jax.training import batches
-from unipi_jax.training.modules import to_float
+from unipi_jax.models import to_float
 from unipi_jax.training.state import ema_decay_at, step_rng
 
 
@@ -30,7 +30,7 @@ def video_cond(batch):
   return cond
 
 
-def make_schedule(config):
+def noise_schedule(config):
   d = config.diffusion
   return cosine_schedule(d.logsnr_min, d.logsnr_max, d.shift)
 
@@ -52,7 +52,7 @@ def video_loss(params, batch, rng, *, model, config):
   video = to_float(batch["video"])
   loss = diffusion_loss(
       denoise_fn, video, r_loss, cond=cond,
-      schedule=make_schedule(config), prediction=config.diffusion.prediction,
+      schedule=noise_schedule(config), prediction=config.diffusion.prediction,
       weighting=config.diffusion.weighting, cond_drop_prob=0.0,
       pixel_weight=change_weight(video, to_float(batch["first_frame"]),
                                  float(config.diffusion.get("change_weight", 0.0))))

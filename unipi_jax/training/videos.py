@@ -12,8 +12,8 @@ import numpy as np
 from unipi_jax import atomic
 
 from unipi_jax.diffusion.samplers import sample
-from unipi_jax.training.modules import to_uint8
-from unipi_jax.training.steps import make_schedule, video_cond
+from unipi_jax.models import to_uint8
+from unipi_jax.training.steps import noise_schedule, video_cond
 
 
 def make_sample_fn(config, model):
@@ -24,7 +24,7 @@ def make_sample_fn(config, model):
     def denoise_fn(z_t, logsnr, cond):
       return model.apply({"params": params}, z_t, logsnr, cond)
     x = sample(denoise_fn, rng, batch["video"].shape, cond=video_cond(batch),
-                         schedule=make_schedule(config), num_steps=s.num_steps,
+                         schedule=noise_schedule(config), num_steps=s.num_steps,
                          sampler=s.sampler, guidance_weight=s.guidance_weight,
                          prediction=config.diffusion.prediction, clip_x0=1.0)
     return to_uint8(x)

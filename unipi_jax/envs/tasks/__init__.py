@@ -1,4 +1,4 @@
-"""Task environments; importing this package registers them with `envs.registry`."""
-from unipi_jax.envs.tasks.paint_place import PaintPlaceConfig, PaintPlaceEnv, PaintPlaceTask
+"""Task environments, one folder each (env, config, success check, language, oracle).
 
-__all__ = ["PaintPlaceConfig", "PaintPlaceEnv", "PaintPlaceTask"]
+`envs.registry.BUILTIN` lists them; a new task adds its folder and one row there.
+"""

@@ -71,6 +71,12 @@ def instruction_text(goal):
   raise ValueError(f"goal kind {kind} is not one of {list(range(len(KINDS)))} ({KINDS})")
 
 
+def by_kind(goals):
+  """(Place goals, Relation goals) of int[N, 4] goals, each in the given order."""
+  goals = np.asarray(goals)
+  return goals[goals[:, 0] == PLACE], goals[goals[:, 0] == RELATION]
+
+
 def all_goals():
   """All instruction goals, place first, as int32[N, 4] in a fixed order."""
   goals = [(PLACE, c, NONE, NONE) for c in range(len(COLOURS))]

@@ -1,4 +1,4 @@
-"""The trained networks as one flax module each: text encoder + video U-Net.
+"""The planner and temporal SR network as one flax module: text encoder + video U-Net.
 
 `ConditionalVideoModel` is what the planner and the temporal super-resolution
 model train and what sampling calls: it takes the raw text condition (token ids
@@ -44,12 +44,3 @@ class ConditionalVideoModel(nn.Module):
     cond["text"] = emb * mask[..., None].astype(emb.dtype)
     return self.unet(z_t, logsnr, cond, train=train)
 
-
-def to_float(frames):
-  """uint8 [0, 255] -> float32 [-1, 1]."""
-  return frames.astype(jnp.float32) * (2.0 / 255.0) - 1.0
-
-
-def to_uint8(x):
-  """float [-1, 1] -> uint8 [0, 255] (clipped, rounded)."""
-  return jnp.round((jnp.clip(x, -1.0, 1.0) + 1.0) * 127.5).astype(jnp.uint8)

@@ -10,7 +10,7 @@ Instructions (see `language`):
   Place     "put a red block in the box": some red block rests in the box.
   Relation  "put a red block left of the cyan block": some red block rests in
             the box, displaced from the cyan block in the named direction as
-            seen from the camera (`paint_place_success` holds the tolerances).
+            seen from the camera (`success` holds the tolerances).
 
 Relation episodes start with the reference block already painted and resting
 in the box (block 0, at the box centre with a small random offset in the box
@@ -36,12 +36,14 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from unipi_jax.envs import core, language, registry, robot
-from unipi_jax.envs.tasks import paint_place_success as checks
+from unipi_jax.envs import core, robot
+from unipi_jax.envs.tasks.paint_place import language, oracle
+from unipi_jax.envs.tasks.paint_place import success as checks
 
 SPLITS = ("seen", "novel", "all")
 PROGRESS_STAGES = ("grasped", "painted", "regrasped", "placed", "success")
@@ -130,8 +132,7 @@ class PaintPlaceEnv(core.Env):
     self.split = language.make_split(c.split_seed)
     goals = language.all_goals() if c.split == "all" else self.split.goals(c.split)
     self.goals = goals
-    self._place_goals = goals[goals[:, 0] == language.PLACE]
-    self._rel_goals = goals[goals[:, 0] == language.RELATION]
+    self._place_goals, self._rel_goals = language.by_kind(goals)
     right, back = camera_axes(self.mj_model, self.scene.camera)
     self.success_cfg = checks.SuccessConfig(
         box_half=tuple(c.box_inner_half), block_half=c.block_half, edge_margin=c.edge_margin,
@@ -281,6 +282,14 @@ class PaintPlaceEnv(core.Env):
     return checks.success(self.block_pos(state), state.task.block_colour, self.resting(state),
                           box_pos, box_yaw, state.task.goal, self.success_cfg)
 
+  def oracle_action(self, state):
+    """float[7] action of the scripted oracle (`oracle.oracle_action`) for one unbatched state."""
+    return oracle.oracle_action(self, state)
+
+  def check_demo_length(self, length):
+    """ValueError if an episode of `length` control steps cannot hold the oracle's schedule."""
+    oracle.check_episode_length(length)
+
   def instruction(self, goal):
     """Host-side instruction text of a goal (numpy or jax int[4])."""
     return language.instruction_text(np.asarray(goal))
@@ -288,7 +297,6 @@ class PaintPlaceEnv(core.Env):
 
 def camera_axes(mj_model, camera):
   """Unit xy vectors of image-right and away-from-camera on the table plane."""
-  import mujoco
   d = mujoco.MjData(mj_model)
   mujoco.mj_forward(mj_model, d)
   mat = d.cam_xmat[camera].reshape(3, 3)
@@ -300,5 +308,3 @@ def _rot2(yaw):
   c, s = jnp.cos(yaw), jnp.sin(yaw)
   return jnp.stack([jnp.stack([c, -s]), jnp.stack([s, c])])
 
-
-registry.register("paint_place", PaintPlaceEnv)

@@ -36,7 +36,7 @@ from unipi_jax.envs.precision import full_precision
 HOVER = 0.12        # tip height above the table while carrying (m)
 GRASP_GAP = 0.003   # tip above the block's top face when grasping (m)
 RELEASE_GAP = 0.008  # tip above the block's resting top face when releasing (m)
-TOOL_YAW = -np.pi / 2  # the home pose's tool yaw (tool x along -y)
+TOOL_YAW = robot.TOOL_YAW
 IK_ITERATIONS = 12
 
 # (name, duration in control steps, waypoint at the phase's end, suction on)

@@ -21,7 +21,7 @@ import dataclasses
 
 import jax.numpy as jnp
 
-from unipi_jax.envs import language
+from unipi_jax.envs.tasks.paint_place import language
 
 # Relation index -> (axis, sign): axis 0 = camera right, 1 = away from camera.
 _REL_AXIS = jnp.array([0, 0, 1, 1], jnp.int32)    # left, right, in front of, behind

@@ -1,0 +1,62 @@
+"""Exporting a trained UniPi workdir as shipped weights (the format of `eval.pretrained`).
+
+  python -m experiments.export_pretrained --workdir runs/gpu --out pretrained/paint_place ...
+"""
+from __future__ import annotations
+
+import os
+import shutil
+from typing import Optional
+
+import numpy as np
+
+from unipi_jax import atomic
+from unipi_jax.data import store
+from unipi_jax.eval import pretrained
+from unipi_jax.eval.trained import load_trained
+from unipi_jax.training import checkpoint, inputs as inputs_lib
+
+
+def _copy(src, dst):
+  os.makedirs(os.path.dirname(dst), exist_ok=True)
+  shutil.copyfile(src, dst + ".tmp")
+  os.replace(dst + ".tmp", dst)
+
+
+def export_workdir(workdir: str, out: str, *, provenance: dict, results_md: Optional[str] = None,
+                   dtype: str = "bfloat16", frame_shape=None,
+                   max_file_bytes: int = pretrained.MAX_FILE_BYTES) -> dict:
+  """Exports the EMA parameters of `workdir`/{planner,tsr,idm} and its data manifest to `out`.
+
+  Returns {model: {"step", "params", "bytes"}} plus the total bytes written.
+  """
+  manifest = store.read_json(os.path.join(workdir, "data", store.MANIFEST))
+  env_cfg = manifest["config"]["env_config"]
+  if frame_shape is None:
+    frame_shape = (int(env_cfg["height"]), int(env_cfg["width"]), 3)
+  summary, total = {}, 0
+  os.makedirs(out, exist_ok=True)
+  atomic.write_json(os.path.join(out, "data", store.MANIFEST),
+                    {"env": manifest["env"], "config": {"env_config": env_cfg},
+                     "episodes": manifest.get("episodes"),
+                     "success_rate": manifest.get("success_rate")}, sort_keys=True)
+  for kind in pretrained.MODELS:
+    src = os.path.join(workdir, kind)
+    model = load_trained(src, frame_shape=frame_shape)
+    dst = os.path.join(out, kind)
+    _copy(os.path.join(src, checkpoint.CONFIG_FILE), os.path.join(dst, checkpoint.CONFIG_FILE))
+    if os.path.exists(os.path.join(src, inputs_lib.TOKENIZER_FILE)):
+      _copy(os.path.join(src, inputs_lib.TOKENIZER_FILE), os.path.join(dst, inputs_lib.TOKENIZER_FILE))
+    index = pretrained.write_params(dst, model.params, step=model.step, dtype=dtype,
+                                    max_file_bytes=max_file_bytes)
+    size = sum(f["bytes"] for f in index["files"].values())
+    summary[kind] = {"step": model.step, "params": int(sum(np.prod(m["shape"]) for m in
+                                                          index["params"].values())),
+                     "bytes": size}
+    total += size
+  summary["total_bytes"] = total
+  atomic.write_json(os.path.join(out, pretrained.PROVENANCE_FILE),
+                    dict(provenance, models=summary), sort_keys=True)
+  if results_md is not None:
+    atomic.write_bytes(os.path.join(out, pretrained.RESULTS_FILE), results_md.encode())
+  return summary

@@ -1,0 +1,244 @@
+"""The policies of a UniPi workdir, each built by one function of a table, run by the harness.
+
+  evaluate_workdir("runs/quickstart", options_from_config(config.eval), policy="unipi",
+                   episodes=32)
+
+Policies (`BUILDERS`):
+  unipi       plan (coarse + temporal SR), infer actions with the inverse dynamics, act
+  oracle      the scripted oracle through the same harness
+  idm_oracle  the inverse dynamics on the oracle's own video (UniPi with a perfect planner)
+  replay      the demos' plan-level labels through the executor (`eval.replay`)
+
+A builder `(paths, env, options, abstract) -> Policy` restores what its policy
+needs from the workdir (`eval.workdir` layout; with `abstract`, parameter shapes
+only) and returns the jitted episode function with its host-side encoder and
+settings; `evaluate_workdir` hands it to `harness.evaluate`, `lower_workdir`
+lowers the same program.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+from typing import Callable, Optional
+
+import jax
+
+from unipi_jax.eval import agent as agent_lib
+from unipi_jax.eval import harness, replay
+from unipi_jax.eval import rollout as rollout_lib
+from unipi_jax.eval import workdir as workdir_lib
+from unipi_jax.eval.trained import Trained, load_trained
+from unipi_jax.models import count_params
+from unipi_jax.planning.planner import SampleConfig
+from unipi_jax.planning.policy import ExecutionConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class Options:
+  """How a policy samples and acts (an `eval` config section, read by `options_from_config`).
+
+  Attributes:
+    coarse_sampling: sampling of the coarse planner.
+    tsr_sampling: sampling of the temporal SR stage (None: the coarse one).
+    execution: the executor (its frame stride and action space come from the IDM run).
+    num_actions: plan actions per episode (None: enough to cover the episode).
+    use_tsr: plan with the temporal SR model.
+  """
+  coarse_sampling: SampleConfig = SampleConfig()
+  tsr_sampling: Optional[SampleConfig] = None
+  execution: ExecutionConfig = ExecutionConfig()
+  num_actions: Optional[int] = None
+  use_tsr: bool = True
+
+
+def options_from_config(e) -> Options:
+  """`Options` of an `eval` config section (experiments/configs/common.py `eval_config`).
+
+  `replan_every` 0 is open loop (ExecutionConfig's default: never replan).
+  """
+  execution = ExecutionConfig(action_mode=e.action_mode)
+  if e.replan_every > 0:
+    execution = dataclasses.replace(execution, replan_every=int(e.replan_every))
+  return Options(coarse_sampling=SampleConfig(e.guidance_weight, e.sampler, e.num_steps),
+                 tsr_sampling=SampleConfig(e.tsr_guidance_weight, e.sampler, e.tsr_num_steps),
+                 execution=execution, num_actions=int(e.num_actions) or None,
+                 use_tsr=bool(e.use_tsr))
+
+
+@dataclasses.dataclass
+class Policy:
+  """A built policy: what the harness runs and records.
+
+  Attributes:
+    episode_fn: jitted `(goal [B, 4], keys [B], **encode(goal)) -> Rollout` (a BoundJit).
+    encode: host `goal [B, 4] -> extra keyword arrays` (the instruction tokens).
+    settings: recorded in results.json and the report.
+    title: the report's title.
+    models: {name: Trained or None} the policy restored.
+    agent: the UniPiAgent (unipi only).
+  """
+  episode_fn: Callable
+  encode: Callable
+  settings: dict
+  title: str
+  models: dict = dataclasses.field(default_factory=dict)
+  agent: Optional[rollout_lib.UniPiAgent] = None
+
+
+def no_text(goals) -> dict:
+  """The encoder of a policy that reads no instruction tokens."""
+  return {}
+
+
+def default_num_actions(env, frame_stride: int) -> int:
+  """Plan-level actions covering the episode: ceil(episode_length / frame_stride)."""
+  return -(-env.config.episode_length // int(frame_stride))
+
+
+def token_encoder(coarse: Trained, tsr: Optional[Trained]) -> Callable:
+  """Host `goal [B, 4] -> {"text": ..., "tsr_text": ...}` with each model's tokenizer."""
+  tsr = tsr or coarse
+
+  def encode(goals):
+    return {"text": rollout_lib.encode_goals(coarse.tokenizer, goals, coarse.config.text.max_len),
+            "tsr_text": rollout_lib.encode_goals(tsr.tokenizer, goals, tsr.config.text.max_len)}
+  return encode
+
+
+def oracle_episode_fn(env) -> rollout_lib.BoundJit:
+  """jit((goal [B,4], keys [B]) -> Rollout) of the scripted oracle over the full episode."""
+  length = env.config.episode_length
+  stride = next(s for s in (4, 2, 1) if length % s == 0)
+  return rollout_lib.BoundJit(jax.jit(lambda goal, keys: rollout_lib.oracle_episodes(
+      env, goal, keys, num_steps=length, frame_stride=stride, oracle_action=env.oracle_action)))
+
+
+def unipi_episode_fn(env, agent, params, num_actions: int) -> rollout_lib.BoundJit:
+  """jit((goal, keys, text, tsr_text) -> Rollout) of the UniPi agent, `params` bound."""
+  fn = jax.jit(lambda p, goal, keys, text, tsr_text: rollout_lib.unipi_episodes(
+      env, agent, p, goal, keys, text, tsr_text, num_actions=num_actions))
+  return rollout_lib.BoundJit(fn, (params,))
+
+
+def idm_oracle_episode_fn(env, idm_apply, idm_params, execution,
+                          num_actions: int) -> rollout_lib.BoundJit:
+  """jit((goal, keys) -> Rollout) of the IDM on the oracle's video, `idm_params` bound."""
+  if num_actions * execution.frame_stride > env.config.episode_length:
+    raise ValueError(f"num_actions={num_actions} x frame_stride={execution.frame_stride} exceeds "
+                     f"episode_length={env.config.episode_length}")
+  fn = jax.jit(lambda p, goal, keys: rollout_lib.idm_oracle_episodes(
+      env, idm_apply, p, goal, keys, num_actions=num_actions, execution=execution,
+      oracle_action=env.oracle_action))
+  return rollout_lib.BoundJit(fn, (idm_params,))
+
+
+def _load(path, env, abstract):
+  return load_trained(path, frame_shape=(env.config.height, env.config.width, 3),
+                      abstract=abstract)
+
+
+def _runs(models: dict) -> dict:
+  used = [(k, m) for k, m in models.items() if m]
+  return {"train_steps": {k: m.step for k, m in used},
+          "params": {k: count_params(m.params) for k, m in used}}
+
+
+def build_unipi(paths, env, options: Options, abstract: bool = False) -> Policy:
+  """UniPi from the planner, TSR (unless `options.use_tsr` is off) and IDM runs of `paths`."""
+  models = {"planner": _load(paths[workdir_lib.PLANNER], env, abstract),
+            "tsr": _load(paths[workdir_lib.TSR], env, abstract) if options.use_tsr else None,
+            "idm": _load(paths[workdir_lib.IDM], env, abstract)}
+  agent, params = agent_lib.make_agent(
+      models["planner"], models["tsr"], models["idm"], coarse_sampling=options.coarse_sampling,
+      tsr_sampling=options.tsr_sampling, execution=options.execution)
+  n = options.num_actions or default_num_actions(env, agent.execution.frame_stride)
+  settings = dict(coarse_sampling=str(agent.coarse),
+                  tsr_sampling=str(agent.tsr) if options.use_tsr else "none",
+                  execution=str(agent.execution), plan_actions=n, horizon=agent.planner.horizon,
+                  **_runs(models))
+  return Policy(unipi_episode_fn(env, agent, params, n),
+                token_encoder(models["planner"], models["tsr"]), settings,
+                "UniPi: task completion on seen and novel instructions", models, agent)
+
+
+def build_oracle(paths, env, options: Options, abstract: bool = False) -> Policy:
+  """The scripted oracle (nothing is restored)."""
+  return Policy(oracle_episode_fn(env), no_text, {},
+                "Scripted oracle through the evaluation harness")
+
+
+def build_idm_oracle(paths, env, options: Options, abstract: bool = False) -> Policy:
+  """The IDM run of `paths` on the oracle's video."""
+  idm = _load(paths[workdir_lib.IDM], env, abstract)
+  if idm.config.kind != "idm":
+    raise ValueError(f"{paths[workdir_lib.IDM]} is a {idm.config.kind!r} run; expected an "
+                     "inverse dynamics run")
+  execution = agent_lib.idm_execution(idm, options.execution)
+  n = options.num_actions or default_num_actions(env, execution.frame_stride)
+  fn = idm_oracle_episode_fn(env, rollout_lib.idm_pair_apply(idm.model, execution.action_space),
+                             idm.params, execution, n)
+  return Policy(fn, no_text, dict(execution=str(execution), plan_actions=n, **_runs({"idm": idm})),
+                "Inverse dynamics on the oracle's video (a perfect planner)", {"idm": idm})
+
+
+def build_replay(paths, env, options: Options, abstract: bool = False) -> Policy:
+  """The demos' labels replayed open loop (`replay.replay_setup`, rendered for GIFs)."""
+  _, fn, settings = replay.replay_setup(paths, action_mode=options.execution.action_mode)
+  return Policy(fn, no_text, settings,
+                "The demos' plan-level labels replayed through the executor")
+
+
+BUILDERS = {"unipi": build_unipi, "oracle": build_oracle, "idm_oracle": build_idm_oracle,
+            "replay": build_replay}
+POLICIES = tuple(BUILDERS)
+
+
+def _builder(policy):
+  if policy not in BUILDERS:
+    raise ValueError(f"policy={policy!r}; expected one of {POLICIES}")
+  return BUILDERS[policy]
+
+
+def evaluate_workdir(workdir: str, options: Options = Options(), *, policy: str = "unipi",
+                     episodes: int = 32, batch_size: int = 16, seed: int = 0,
+                     out_dir: Optional[str] = None, splits=("seen", "novel"),
+                     max_videos: int = 4, dirs: Optional[dict] = None) -> dict:
+  """Evaluates `policy` on the environment of `workdir`/data; returns the results dict.
+
+  The models are restored from `workdir`/{planner,tsr,idm} (or `dirs`
+  overriding any of "data", "planner", "tsr", "idm"). Results go to `out_dir`
+  (default `workdir`/eval_<policy>).
+  """
+  build = _builder(policy)
+  paths = workdir_lib.paths(workdir, dirs)
+  env = workdir_lib.env_from_dataset(paths[workdir_lib.DATA])
+  built = build(paths, env, options)
+  settings = {"policy": policy, "env": type(env).__name__,
+              "episode_length": env.config.episode_length,
+              "resolution": f"{env.config.height}x{env.config.width}", **built.settings}
+  return harness.evaluate(
+      built.episode_fn, env.split, out_dir or os.path.join(workdir, f"eval_{policy}"),
+      episodes=episodes, batch_size=batch_size, seed=seed, encode=built.encode, splits=splits,
+      settings=settings, max_videos=max_videos, title=built.title,
+      stages=getattr(env, "PROGRESS_STAGES", None))
+
+
+def lower_workdir(workdir: str, options: Options = Options(), *, policy: str = "unipi",
+                  episodes: int = 32, batch_size: int = 16, seed: int = 0,
+                  splits=("seen", "novel"), dirs: Optional[dict] = None, abstract: bool = True):
+  """The lowered program `evaluate_workdir` with the same arguments runs (`jax.stages.Lowered`).
+
+  With `abstract`, the models' parameters are shapes only: this works as soon
+  as the training runs have written their config and tokenizer, before any
+  checkpoint exists. `.compile()` on the result fills the persistent compilation
+  cache, from which the evaluation then loads its program (see experiments/reproduce).
+  """
+  build = _builder(policy)
+  paths = workdir_lib.paths(workdir, dirs)
+  env = workdir_lib.env_from_dataset(paths[workdir_lib.DATA])
+  built = build(paths, env, options, abstract=abstract)
+  if episodes < 1:
+    raise ValueError(f"episodes={episodes}; expected >= 1")
+  drawn = rollout_lib.sample_goals(rollout_lib.split_goals(env.split, splits[0]), episodes, seed)
+  return rollout_lib.run_batches(built.episode_fn, drawn, batch_size, seed, built.encode,
+                                 lower_only=True)

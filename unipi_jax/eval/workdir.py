@@ -1,0 +1,43 @@
+"""The layout of a UniPi workdir: data/ (the dataset), planner/, tsr/ and idm/ (training runs).
+
+A folder of shipped weights (`eval.pretrained`) has the same layout, with
+data/ holding only the manifest.
+"""
+from __future__ import annotations
+
+import os
+from typing import Optional
+
+from unipi_jax.data import store
+from unipi_jax.envs import registry
+from unipi_jax.training import checkpoint
+
+DATA, PLANNER, TSR, IDM = "data", "planner", "tsr", "idm"
+
+
+def paths(workdir: str, dirs: Optional[dict] = None) -> dict:
+  """{"data", "planner", "tsr", "idm": folder}: under `workdir`, unless `dirs` names one."""
+  out = {k: os.path.join(workdir, k) for k in (DATA, PLANNER, TSR, IDM)}
+  out.update(dirs or {})
+  return out
+
+
+def env_from_dataset(data_dir: str):
+  """The environment a dataset was generated with (name and config from its manifest)."""
+  manifest = store.read_json(os.path.join(data_dir, store.MANIFEST))
+  cfg = manifest["config"]["env_config"]
+  cfg = {k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()}
+  return registry.make(manifest["env"], **cfg)
+
+
+def manifest_text(data_dir: str) -> str:
+  """The dataset manifest's text (a cache key for programs built from its environment)."""
+  with open(os.path.join(data_dir, store.MANIFEST)) as f:
+    return f.read()
+
+
+def idm_config(idm_dir: str):
+  """The IDM run's config, or None where the workdir has no IDM run yet."""
+  if not os.path.exists(os.path.join(idm_dir, checkpoint.CONFIG_FILE)):
+    return None
+  return checkpoint.read_config(idm_dir)
