@@ -9,6 +9,8 @@ import importlib
 import json
 import sys
 
+from experiments.cli import run_main
+
 SUITES = ("sampler", "envs", "models", "data", "train", "faults")
 
 
@@ -55,5 +57,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-  from experiments.cli import run_main
   run_main(main, prog="experiments.benchmark")

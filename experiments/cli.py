@@ -4,8 +4,16 @@ Bad input raises ValueError / FileNotFoundError (and a held lock LockHeldError)
 naming the value; a user needs that sentence, not the stack. `--debug`
 anywhere on the command line is removed before `main` parses its arguments and
 lets the exception propagate.
+
+The config helpers load ml_collections config files and their `--config.KEY=VALUE`
+overrides, the one way every command reads a config (experiments/train.py and
+experiments/reproduce.py).
 """
+import importlib.util
 import sys
+
+from absl import flags
+from ml_collections import config_flags
 
 from unipi_jax.locks import LockHeldError
 
@@ -26,3 +34,56 @@ def run_main(main, prog=None):
     text = "; ".join(line.strip() for line in str(e).splitlines() if line.strip())
     print(f"{prog}: error: {text} (--debug: the traceback)", file=sys.stderr, flush=True)
     sys.exit(2)
+
+
+# ---- ml_collections config files with `--config.KEY=VALUE` overrides -------------
+
+def load_config_file(spec):
+  """The ConfigDict of "path/to/config.py[:arg]" (`get_config(arg)` of that file), no overrides."""
+  path, _, arg = spec.partition(":")
+  module_spec = importlib.util.spec_from_file_location("_config_file", path)
+  if module_spec is None:
+    raise ValueError(f"--config={spec!r}: {path!r} is not a Python config file")
+  module = importlib.util.module_from_spec(module_spec)
+  module_spec.loader.exec_module(module)
+  return module.get_config(arg or None)
+
+
+def _config_spec(argv):
+  spec = next((a.split("=", 1)[1] for a in argv if a.startswith("--config=")), None)
+  if spec is None and "--config" in argv[:-1]:
+    spec = argv[argv.index("--config") + 1]
+  return spec
+
+
+def check_overrides(argv):
+  """ValueError naming the first `--config.KEY=...` whose KEY the config does not have."""
+  spec = _config_spec(argv)
+  if spec is None:
+    return
+  config = load_config_file(spec)
+  for arg in argv:
+    if not arg.startswith("--config.") or "=" not in arg:
+      continue
+    key = arg[len("--config."):].split("=", 1)[0]
+    node = config
+    for i, part in enumerate(key.split(".")):
+      if not hasattr(node, "keys") or part not in node.keys():
+        where = ".".join(key.split(".")[:i]) or "the top level"
+        known = sorted(node.keys()) if hasattr(node, "keys") else []
+        raise ValueError(f"unknown config key {key!r} in {arg!r}: {where} has no {part!r} "
+                         f"(known: {known})")
+      node = node[part]
+
+
+def parse_config(argv):
+  """The ConfigDict of `--config=path.py[:arg]` in `argv` with its `--config.KEY=VALUE`
+  overrides applied, exactly as an absl `--config` flag (ml_collections) parses them;
+  an unknown key is a ValueError naming it (`check_overrides`)."""
+  argv = ["config", *argv]
+  check_overrides(argv)
+  values = flags.FlagValues()
+  config_flags.DEFINE_config_file("config", None, "config file", flag_values=values,
+                                  lock_config=True, sys_argv=argv)
+  values(argv)
+  return values.config

@@ -17,8 +17,9 @@ import json
 import os
 import sys
 
-from unipi_jax.eval import runner
-from unipi_jax.planning import ExecutionConfig, SampleConfig
+from experiments.cli import run_main
+from experiments.configs.common import eval_config
+from unipi_jax.eval import policies, pretrained
 
 
 def parse_args(argv):
@@ -30,7 +31,7 @@ def parse_args(argv):
   p.add_argument("--episodes", type=int, default=None,
                  help=f"episodes per split (required with --workdir; {PRETRAINED_EPISODES} with "
                       "--pretrained)")
-  p.add_argument("--policy", default="unipi", choices=runner.POLICIES,
+  p.add_argument("--policy", default="unipi", choices=policies.POLICIES,
                  help="idm_oracle: the inverse dynamics on the oracle's video (a perfect planner); "
                  "replay: the demos' plan-level labels through the executor")
   p.add_argument("--batch", type=int, default=16, help="scenes per jitted batch")
@@ -70,7 +71,6 @@ def apply_defaults(a):
   if a.pretrained is not None:
     if a.workdir is not None:
       raise ValueError("--workdir and --pretrained name two models; give one")
-    from unipi_jax.eval import pretrained
     prov_path = os.path.join(a.pretrained, pretrained.PROVENANCE_FILE)
     if not os.path.exists(prov_path):
       raise FileNotFoundError(f"--pretrained {a.pretrained}: no {pretrained.PROVENANCE_FILE} "
@@ -105,21 +105,30 @@ def check_args(a):
   return splits
 
 
+def eval_section(a):
+  """The `eval` config section (experiments/configs/common.py) of the flags, as the main job has it."""
+  e = eval_config()
+  e.update(dict(
+      episodes=a.episodes, batch=a.batch, seed=a.seed, sampler=a.sampler,
+      guidance_weight=a.guidance_weight, num_steps=a.num_steps,
+      tsr_guidance_weight=(a.guidance_weight if a.tsr_guidance_weight is None
+                           else a.tsr_guidance_weight),
+      tsr_num_steps=a.tsr_num_steps or a.num_steps, replan_every=a.replan_every,
+      action_mode=a.action_mode, num_actions=a.num_actions, use_tsr=not a.no_tsr,
+      videos=a.videos))
+  return e
+
+
 def main(argv=None):
   a = apply_defaults(parse_args(sys.argv[1:] if argv is None else argv))
   splits = check_args(a)
-  coarse = SampleConfig(a.guidance_weight, a.sampler, a.num_steps)
-  tsr = SampleConfig(a.guidance_weight if a.tsr_guidance_weight is None else a.tsr_guidance_weight,
-                     a.sampler, a.tsr_num_steps or a.num_steps)
-  execution = ExecutionConfig(action_mode=a.action_mode,
-                              replan_every=a.replan_every if a.replan_every > 0 else 10**9)
+  e = eval_section(a)
   dirs = {k: getattr(a, f"{k}_dir") for k in ("data", "planner", "tsr", "idm")
           if getattr(a, f"{k}_dir")}
-  results = runner.evaluate_workdir(
-      a.workdir, policy=a.policy, episodes=a.episodes, batch_size=a.batch, seed=a.seed,
-      out_dir=a.out, coarse_sampling=coarse, tsr_sampling=tsr, execution=execution,
-      num_actions=a.num_actions or None, splits=splits,
-      max_videos=a.videos, dirs=dirs, use_tsr=not a.no_tsr)
+  results = policies.evaluate_workdir(
+      a.workdir, policies.options_from_config(e), policy=a.policy, episodes=e.episodes,
+      batch_size=e.batch, seed=e.seed, out_dir=a.out, splits=splits, max_videos=e.videos,
+      dirs=dirs)
   print(results["markdown_table"])
   if results.get("breakdown_markdown"):
     print(results["breakdown_markdown"])
@@ -128,5 +137,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-  from experiments.cli import run_main
   run_main(main, prog="experiments.evaluate")

@@ -14,6 +14,7 @@ import json
 import os
 import sys
 
+from experiments.cli import run_main
 from unipi_jax.eval import export, pretrained
 
 
@@ -58,5 +59,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-  from experiments.cli import run_main
   run_main(main, prog="experiments.export_pretrained")

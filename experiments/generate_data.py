@@ -12,6 +12,7 @@ import json
 import os
 import sys
 
+from experiments.cli import run_main
 from unipi_jax.data import dataset, generate, preview
 
 
@@ -66,5 +67,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-  from experiments.cli import run_main
   run_main(main, prog="experiments.generate_data")

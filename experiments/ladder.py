@@ -14,6 +14,7 @@ import argparse
 import json
 import sys
 
+from experiments.cli import run_main
 from unipi_jax.eval import ladder
 from unipi_jax.planning import SampleConfig
 
@@ -56,5 +57,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-  from experiments.cli import run_main
   run_main(main, prog="experiments.ladder")

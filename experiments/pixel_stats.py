@@ -17,7 +17,9 @@ import json
 import numpy as np
 
 from unipi_jax import atomic
+from unipi_jax.data import generate
 from unipi_jax.envs import pixel_stats as ps
+from unipi_jax.envs import registry
 
 
 def parse_overrides(items):
@@ -61,8 +63,6 @@ def main(argv=None):
   p.add_argument("--before_frames", default=None)
   p.add_argument("--picture_scenes", type=int, default=4)
   args = p.parse_args(argv)
-  from unipi_jax.data import generate  # noqa: PLC0415
-  from unipi_jax.envs import registry  # noqa: PLC0415
   h, w = generate.parse_resolution(args.resolution)
   if args.scenes < 1:
     raise ValueError(f"--scenes={args.scenes}: expected >= 1")

@@ -130,7 +130,7 @@ def scenario_train_kill(e, steps):
       n.isdigit() and int(n) >= 100 for n in os.listdir(ck)))
   at = sorted(int(n) for n in os.listdir(ck) if n.isdigit()) if killed else []
   out = e.run("experiments.train", *_train_args(e, cut, data, steps))
-  from unipi_jax.training import load_trained
+  from unipi_jax.eval import load_trained
   import jax
   import numpy as np
   same = False
@@ -220,9 +220,9 @@ def scenario_bad_inputs(e):
       _timed_cli(e, "evaluate --splits seen,foo", "exit 2 before anything loads", "'foo'",
                  "experiments.evaluate", "--workdir", e.path("nowhere"), "--episodes", "1",
                  "--splits", "seen,foo"),
-      _timed_cli(e, "reproduce --set planner.train.nonsense=1", "exit 2 before the data stage",
+      _timed_cli(e, "reproduce --config.planner.train.nonsense=1", "exit 2 before the data stage",
                  "planner.train.nonsense", "experiments.reproduce", "--workdir",
-                 e.path("repro"), "--set", "planner.train.nonsense=1"),
+                 e.path("repro"), "--config.planner.train.nonsense=1"),
       _timed_cli(e, "generate_data --task blocks", "exit 2 naming the task", "'blocks'",
                  "experiments.generate_data", *_gen_args(e, e.path("blocks"))[2:],
                  "--task", "blocks"),
@@ -351,8 +351,8 @@ def _stage_pids(workdir):
 def scenario_reproduce_kill(e):
   """The real main job with parallel_train, killed with -9 while its stage processes train."""
   w = e.path("repro_kill")
-  parent = e.popen("experiments.reproduce", "--workdir", w, "--set", "parallel_train=true",
-                   "--set", "planner.train.num_steps=100000")
+  parent = e.popen("experiments.reproduce", "--workdir", w, "--config.parallel_train=true",
+                   "--config.planner.train.num_steps=100000")
   t0 = time.time()
   pids = []
   while time.time() - t0 < 900 and parent.poll() is None:
@@ -433,12 +433,12 @@ def scenario_dataset_identity(e):
 def scenario_nan_params(e):
   import jax
   import jax.numpy as jnp
-  from unipi_jax.eval import agent
-  from unipi_jax.training import checkpoint, restore
+  from unipi_jax.eval import trained as trained_lib
+  from unipi_jax.training import checkpoint
   src, work = e.path("idm_ref"), e.path("idm_nan")
   shutil.copytree(src, work, ignore=shutil.ignore_patterns(".lock"))
   cfg = checkpoint.read_config(work)
-  trained = restore.load_trained(work, ema=False)
+  trained = trained_lib.load_trained(work, ema=False)
   # a checkpoint whose EMA parameters are NaN (what a diverged run leaves)
   from unipi_jax.training import loop
   run = loop.setup(cfg, work)
@@ -450,9 +450,9 @@ def scenario_nan_params(e):
   checkpoint.save(m, state, cfg, {"seed": cfg.seed})
   m.wait_until_finished()
   try:
-    agent.load_model(work, frame_shape=(24, 32, 3))
+    trained_lib.load_trained(work, frame_shape=(24, 32, 3))
     obs, ok = "loaded (a 0% table would follow)", False
-  except restore.NonFiniteParamsError as x:
+  except trained_lib.NonFiniteParamsError as x:
     obs, ok = _short(x), True
   return dict(scenario="NaN planner/IDM parameters at evaluation",
               expected="an error naming the arrays, not a 0% table", observed=obs, ok=ok,
@@ -461,10 +461,10 @@ def scenario_nan_params(e):
 
 def scenario_text_cond(e):
   from unipi_jax.text.tokenizer import Tokenizer
-  from unipi_jax.training import restore
+  from unipi_jax.eval import trained
   tok = Tokenizer.train(["put a red block in the box"] * 4, vocab_size=16, model_type="word")
   try:
-    restore.check_instructions(tok, ["put a purple block in the box"], 16)
+    trained.check_instructions(tok, ["put a purple block in the box"], 16)
     obs, ok = "encoded with <unk>", False
   except ValueError as x:
     obs, ok = _short(x), "purple" in str(x)

@@ -101,6 +101,34 @@ def base_config(kind):
   return c
 
 
+def eval_config():
+  """The evaluation section (main job and experiments/evaluate.py; read by
+  `unipi_jax.eval.policies.options_from_config`)."""
+  return ml_collections.ConfigDict(dict(
+      episodes=8,                # scenes per split
+      batch=8,                   # scenes per jitted batch
+      seed=100,
+      # guidance weight per stage (coarse planner, temporal SR); the null condition
+      # drops the text only
+      guidance_weight=1.0, tsr_guidance_weight=1.0,
+      sampler="ddim", num_steps=8, tsr_num_steps=4,
+      replan_every=0,            # > 0: closed loop, replan after this many plan actions
+      action_mode="interpolate",
+      num_actions=0,             # plan actions per episode (0: cover the episode)
+      use_tsr=True,              # plan with temporal super-resolution
+      videos=3,                  # plan/rollout GIFs per split
+      # with parallel_train: compile the evaluation in a fourth process while the models
+      # train (from parameter shapes), so that the eval stage loads it from the cache
+      precompile=True,
+      # diagnostic ladder rungs run after the evaluation (comma-separated subset of
+      # unipi_jax.eval.ladder.RUNGS, "" for none), on ladder_episodes scenes per split
+      ladder="", ladder_episodes=256, ladder_batch=64, ladder_planner_episodes=64,
+      # > 0: also evaluate closed-loop (replan every this many plan actions) on the same
+      # scenes (the first closed_episodes of them when > 0), reported beside the
+      # open-loop table (DIR/eval_unipi_closed)
+      closed_replan_every=0, closed_episodes=0))
+
+
 def unet_overrides():
   """UNetConfig fields exposed as config keys (None: keep the named config's value)."""
   o = ml_collections.ConfigDict()

@@ -10,6 +10,7 @@ from unipi_jax.data import writer
 from unipi_jax.envs import robot
 from unipi_jax.envs.tasks.paint_place import language
 from unipi_jax.eval import agent as agent_lib
+from unipi_jax.eval import load_trained
 from unipi_jax.eval import rollout
 from unipi_jax.planning import policy
 from unipi_jax.training import loop
@@ -39,11 +40,11 @@ def test_restored_tip_space_idm_runs_through_the_ik_executor(tmp_path):
   c.idm.augment.shift, c.idm.augment.generated_prob, c.idm.augment.blur_max = 1, 0.5, 1.0
   loop.train_and_evaluate(c, str(tmp_path / "idm"))
 
-  idm = agent_lib.load_model(str(tmp_path / "idm"), (8, 8, 3))
-  assert idm.module.config.action_dim == 4 and idm.module.config.head == "spatial_softmax"
+  idm = load_trained(str(tmp_path / "idm"), frame_shape=(8, 8, 3))
+  assert idm.model.config.action_dim == 4 and idm.model.config.head == "spatial_softmax"
   execution = agent_lib.idm_execution(idm)
   assert execution.action_space == "tip" and execution.frame_stride == c.idm.frame_gap
-  apply = rollout.idm_pair_apply(idm.module, execution.action_space)
+  apply = rollout.idm_pair_apply(idm.model, execution.action_space)
   frames = jax.random.uniform(jax.random.key(0), (2, 3, 8, 8, 3), minval=-1, maxval=1)
   acts = policy.infer_actions(apply, idm.params, frames[:, 0], frames[:, 1:])
   assert acts.shape == (2, 2, 4)

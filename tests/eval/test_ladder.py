@@ -20,7 +20,8 @@ from unipi_jax import atomic
 from unipi_jax.data import generate, store
 from unipi_jax.envs import robot
 from unipi_jax.envs.tasks.paint_place import oracle
-from unipi_jax.eval import ladder, metrics, runner
+from unipi_jax.eval import harness, ladder, metrics, policies
+from unipi_jax.eval import replay as replay_lib
 from unipi_jax.planning import actions as actions_lib
 
 SCENES = 32            # the replay runs all of them in one jitted batch
@@ -51,7 +52,7 @@ def test_unknown_rung_or_policy_is_a_value_error_before_any_compile(workdir):
   with pytest.raises(ValueError, match="bogus"):
     ladder_cli.main(["--workdir", workdir, "--rungs", "bogus"])
   with pytest.raises(ValueError, match="policy='replays'.*replay"):
-    runner.evaluate_workdir(workdir, policy="replays")
+    policies.evaluate_workdir(workdir, policy="replays")
   assert ladder.check_rungs("replay,sensitivity") == ("replay", "sensitivity")
 
 
@@ -64,7 +65,7 @@ def test_perturbed_labels_move_the_tip_by_the_bias_and_the_joints_by_the_noise()
   labels = jnp.concatenate([q, jnp.asarray([[1.0], [0.0]])], -1)[None].repeat(3, 0)  # [3, 2, 7]
   keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.arange(3))
   space = actions_lib.get_space("joints_raw")
-  fn = jax.jit(lambda l, n, b: ladder.perturb_labels(l, keys, n, b, space))
+  fn = jax.jit(lambda l, n, b: replay_lib.perturb_labels(l, keys, n, b, space))
   same = fn(labels, 0.0, 0.0)
   np.testing.assert_array_equal(same, labels)
   biased = fn(labels, 0.0, 0.01)
@@ -77,10 +78,10 @@ def test_perturbed_labels_move_the_tip_by_the_bias_and_the_joints_by_the_noise()
   assert 0.01 < noisy[..., :6].std() < 0.03 and abs(noisy[..., :6].mean()) < 0.015
   # tip actions: the bias is added to z
   tip = jnp.asarray([[[0.5, 0.0, 0.1, 1.0]]])
-  out = ladder.perturb_labels(tip, keys[:1], 0.0, 0.005, actions_lib.get_space("tip"))
+  out = replay_lib.perturb_labels(tip, keys[:1], 0.0, 0.005, actions_lib.get_space("tip"))
   np.testing.assert_allclose(out, [[[0.5, 0.0, 0.105, 1.0]]], atol=1e-7)
   with pytest.raises(ValueError, match="joint noise needs a joint action space"):
-    ladder.perturb_labels(tip, keys[:1], 0.01, 0.0, actions_lib.get_space("tip"))
+    replay_lib.perturb_labels(tip, keys[:1], 0.01, 0.0, actions_lib.get_space("tip"))
 
 
 @pytest.fixture(scope="module")
@@ -107,7 +108,7 @@ def test_replay_of_the_demo_labels_solves_the_scenes(workdir, replay, env):
 def test_sensitivity_table_and_png(workdir, replay):
   # two of the six default errors (each is a full replay on the CPU); the program is the
   # replay's (cached: the errors are array arguments)
-  ps = (ladder.Perturbation(tip_bias_z=0.01), ladder.Perturbation(joint_noise=0.02))
+  ps = (replay_lib.Perturbation(tip_bias_z=0.01), replay_lib.Perturbation(joint_noise=0.02))
   row = ladder.rung_sensitivity(workdir, episodes=SCENES, batch_size=SCENES, splits=("seen",),
                                 seed=3, perturbations=ps)
   rows = row["rows"]
@@ -201,15 +202,14 @@ def test_progress_breakdown_table():
 def idm_run(workdir, env):
   """An untrained IDM run (experiments/configs/idm.py:tiny, initial weights) in workdir/idm."""
   from experiments.configs import idm as idm_config
-  from unipi_jax.eval import agent
-  from unipi_jax.training import checkpoint
+  from unipi_jax.training import checkpoint, networks
   from unipi_jax.training.optim import make_optimizer
   from unipi_jax.training.state import TrainState
   cfg = idm_config.get_config("tiny")
   cfg.idm.frame_gap, cfg.idm.action_offset = 4, 3
   d = os.path.join(workdir, "idm")
   checkpoint.write_config(d, cfg)
-  module = agent.build_module(cfg, None)
+  module = networks.build_model(cfg)
   frames = jnp.zeros((1, 2, env.config.height, env.config.width, 3))
   params = module.init({"params": jax.random.key(0), "dropout": jax.random.key(1)}, frames)["params"]
   state = TrainState.create(params=params, tx=make_optimizer(cfg), rng=jax.random.key(2))
@@ -232,7 +232,7 @@ def test_idm_rung_on_an_untrained_run(workdir, idm_run):
   assert 0.0 <= row["idm_oracle_success"]["seen"] <= 1.0
   with open(os.path.join(workdir, "ladder", "idm.json")) as f:
     assert json.load(f)["line"].startswith("IDM alone")
-  with open(os.path.join(workdir, "ladder", "idm_oracle", runner.RESULTS_FILE)) as f:
+  with open(os.path.join(workdir, "ladder", "idm_oracle", harness.RESULTS_FILE)) as f:
     res = json.load(f)
   assert list(res["progress"]["seen"]) == list(generate.make_env(
       "paint_place", "seen", (24, 32), num_blocks=3, num_bowls=2).PROGRESS_STAGES)
@@ -268,7 +268,7 @@ def test_planner_probe_with_a_frozen_stand_in(env):
 
 
 def test_every_evaluation_writes_the_failure_breakdown(tmp_path):
-  """runner.evaluate with a fake policy whose episodes stop at known stages."""
+  """harness.evaluate with a fake policy whose episodes stop at known stages."""
   from unipi_jax.envs.tasks.paint_place import language
   from unipi_jax.eval import rollout
   stages = ("grasped", "painted", "regrasped", "placed", "success")
@@ -282,13 +282,13 @@ def test_every_evaluation_writes_the_failure_breakdown(tmp_path):
                            plans=np.zeros((b, 0, 0, 2, 2, 3), np.uint8),
                            controls=np.zeros((b, 4, 7), np.float32), progress=progress)
 
-  res = runner.evaluate(fake, language.make_split(0), str(tmp_path), episodes=12, batch_size=6,
+  res = harness.evaluate(fake, language.make_split(0), str(tmp_path), episodes=12, batch_size=6,
                         splits=("seen",), max_videos=0, bootstrap=0, stages=stages)
   got = {k: v["mean"] for k, v in res["progress"]["seen"].items()}
   # 12 episodes reach 0..5, 0..5 stages: stage k is reached by those with i % 6 > k
   assert got == pytest.approx({s: 100 * (5 - k) / 6 for k, s in enumerate(stages)})
-  with open(tmp_path / runner.RESULTS_FILE) as f:
+  with open(tmp_path / harness.RESULTS_FILE) as f:
     assert json.load(f)["progress"]["seen"]["placed"]["successes"] == 4   # i % 6 in {4, 5}
-  md = open(tmp_path / runner.REPORT_FILE).read()
+  md = open(tmp_path / harness.REPORT_FILE).read()
   assert "| split | grasped | painted | regrasped | placed | success |" in md
   assert "| seen | 83.3 | 66.7 | 50.0 | 33.3 | 16.7 |" in md

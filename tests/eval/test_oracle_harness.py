@@ -7,7 +7,7 @@ import pytest
 
 from unipi_jax.data import generate
 from unipi_jax.envs.tasks.paint_place import language, oracle
-from unipi_jax.eval import rollout, runner
+from unipi_jax.eval import policies, rollout
 from unipi_jax.planning import policy
 
 SEED, B = 3, 4
@@ -30,7 +30,7 @@ def demos(env):
 @pytest.fixture(scope="module")
 def harness(env, demos):
   goals, _ = demos
-  return rollout.run_batches(runner.oracle_episode_fn(env), goals, batch_size=B, seed=SEED)
+  return rollout.run_batches(policies.oracle_episode_fn(env), goals, batch_size=B, seed=SEED)
 
 
 def test_oracle_success_matches_generator(demos, harness):

@@ -55,14 +55,14 @@ def test_train_batch_size_zero_and_changed_config(tmp_path):
 
 
 def test_reproduce_rejects_an_unknown_training_key_before_the_data_stage(tmp_path):
-  out = _run("experiments.reproduce", "--workdir", str(tmp_path / "w"), "--set",
-             "planner.train.nonsense=1")
+  out = _run("experiments.reproduce", "--workdir", str(tmp_path / "w"),
+             "--config.planner.train.nonsense=1")
   _one_line_error(out, "planner.train.nonsense")
   assert not os.path.exists(tmp_path / "w" / "data")   # the data stage did not run
   with pytest.raises(ValueError, match=r"planner.train.batch_size=0"):
-    reproduce.run(str(tmp_path / "w2"), "quick", ["planner.train.batch_size=0"])
-  with pytest.raises(ValueError, match=r"unknown config key\(s\) \['nonsense'\]"):
-    reproduce.run(str(tmp_path / "w2"), "quick", ["env_overrides.nonsense=1"])
+    reproduce.run(str(tmp_path / "w2"), "quick", ["--config.planner.train.batch_size=0"])
+  with pytest.raises(ValueError, match=r"unknown config key 'env_config.nonsense'"):
+    reproduce.run(str(tmp_path / "w2"), "quick", ["--config.env_config.nonsense=1"])
   assert not os.path.exists(tmp_path / "w2")
 
 
@@ -74,7 +74,7 @@ def test_generate_data_rejects_a_task_without_instructions(tmp_path):
 
 
 def test_reproduce_rerun_after_completion_changes_nothing(tmp_path, capsys):
-  c = reproduce.get_config("quick")
+  c = reproduce.load_config("quick")
   report = {"config_name": "quick", "config": json.loads(c.to_json()), "seconds": {"total": 1.0}}
   (tmp_path / reproduce.REPORT_JSON).write_text(json.dumps(report))
   (tmp_path / reproduce.REPORT_MD).write_text("table")
@@ -83,7 +83,7 @@ def test_reproduce_rerun_after_completion_changes_nothing(tmp_path, capsys):
   assert sorted(os.listdir(tmp_path)) == [reproduce.REPORT_JSON, reproduce.REPORT_MD]
   assert "already holds the finished run" in capsys.readouterr().out
   # another setting is a different run: not "complete"
-  other = reproduce.apply_sets(reproduce.get_config("quick"), ["eval.episodes=2"])
+  other = reproduce.load_config("quick", ["--config.eval.episodes=2"])
   assert reproduce.completed_report(str(tmp_path), "quick", other) is None
 
 

@@ -9,11 +9,12 @@ from experiments import evaluate, reproduce
 
 # The environment and generator batch of tests/eval/test_oracle_harness.py (shared compilations);
 # the three models train in parallel processes (the "gpu" config's path).
-TINY = ["resolution=24x32", "env_overrides.num_blocks=3", "env_overrides.num_bowls=2",
-        "data.episodes=8", "data.batch=4",
-        "planner.train.num_steps=2", "tsr.train.num_steps=2", "idm.train.num_steps=2",
-        "planner.data.holdout=2", "eval.episodes=2", "eval.batch=2", "eval.num_steps=2",
-        "eval.tsr_num_steps=2", "eval.videos=1", "parallel_train=true"]
+TINY = ["--config." + s for s in (
+    "resolution=24x32", "env_config.num_blocks=3", "env_config.num_bowls=2",
+    "data.episodes=8", "data.batch=4",
+    "planner.train.num_steps=2", "tsr.train.num_steps=2", "idm.train.num_steps=2",
+    "planner.data.holdout=2", "eval.episodes=2", "eval.batch=2", "eval.num_steps=2",
+    "eval.tsr_num_steps=2", "eval.videos=1", "parallel_train=true")]
 
 
 @pytest.fixture(scope="module")
@@ -54,27 +55,27 @@ def test_precompiled_evaluation_is_the_evaluated_program(workdir):
   # the program compiled from parameter shapes (eval_compile, before any checkpoint)
   # lowers to the same module as the one evaluated with the restored parameters,
   # so the evaluation finds it in the persistent cache
-  from unipi_jax.eval import runner
-  args = reproduce._eval_args(reproduce.apply_sets(reproduce.get_config("quick"), TINY))
-  shapes_only = runner.lower_workdir(workdir, abstract=True, **args).as_text()
-  restored = runner.lower_workdir(workdir, abstract=False, **args).as_text()
+  from unipi_jax.eval import policies
+  options, args = reproduce.eval_setup(reproduce.load_config("quick", TINY))
+  shapes_only = policies.lower_workdir(workdir, options, abstract=True, **args).as_text()
+  restored = policies.lower_workdir(workdir, options, abstract=False, **args).as_text()
   assert shapes_only == restored
   other = dict(args, batch_size=args["batch_size"] + 1)
-  assert runner.lower_workdir(workdir, abstract=True, **other).as_text() != shapes_only
+  assert policies.lower_workdir(workdir, options, abstract=True, **other).as_text() != shapes_only
 
 
 @pytest.mark.slow
 def test_idm_oracle_policy_lowers_from_the_workdir(workdir):
   # the inverse dynamics on the oracle's video, restored from DIR/idm (executed in
   # tests/eval/test_oracle_harness.py with a label-returning IDM)
-  from unipi_jax.eval import runner
+  from unipi_jax.eval import policies
   args = dict(policy="idm_oracle", episodes=2, batch_size=2)
-  shapes_only = runner.lower_workdir(workdir, abstract=True, **args).as_text()
-  assert shapes_only == runner.lower_workdir(workdir, abstract=False, **args).as_text()
+  shapes_only = policies.lower_workdir(workdir, abstract=True, **args).as_text()
+  assert shapes_only == policies.lower_workdir(workdir, abstract=False, **args).as_text()
   with pytest.raises(ValueError, match="exceeds episode_length"):
-    runner.lower_workdir(workdir, num_actions=21, **args)
+    policies.lower_workdir(workdir, policies.Options(num_actions=21), **args)
   with pytest.raises(ValueError, match="expected one of"):
-    runner.lower_workdir(workdir, policy="idm", episodes=2)
+    policies.lower_workdir(workdir, policy="idm", episodes=2)
 
 
 @pytest.mark.slow
@@ -94,7 +95,7 @@ def test_export_round_trips_the_workdir_weights(workdir, tmp_path):
   import jax
   import numpy as np
   from experiments import export_pretrained
-  from unipi_jax.eval import agent, pretrained
+  from unipi_jax.eval import load_trained, pretrained
   out = str(tmp_path / "pretrained")
   summary = export_pretrained.main(["--workdir", workdir, "--out", out, "--commit", "abc",
                                     "--card", "cpu"])
@@ -103,8 +104,8 @@ def test_export_round_trips_the_workdir_weights(workdir, tmp_path):
   assert prov["commit"] == "abc" and prov["models"]["idm"]["step"] == 2
   frame = (24, 32, 3)
   for kind in pretrained.MODELS:
-    run, shipped = agent.load_model(os.path.join(workdir, kind), frame), agent.load_model(
-        os.path.join(out, kind), frame)
+    run = load_trained(os.path.join(workdir, kind), frame_shape=frame)
+    shipped = load_trained(os.path.join(out, kind), frame_shape=frame)
     assert shipped.step == run.step and shipped.config.kind == run.config.kind
     for a, b in zip(jax.tree.leaves(run.params), jax.tree.leaves(shipped.params)):
       np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-2, atol=1e-2)
@@ -115,14 +116,14 @@ def test_export_round_trips_the_workdir_weights(workdir, tmp_path):
 
 
 def test_unknown_setting_is_rejected():
-  with pytest.raises(ValueError, match="unknown key"):
-    reproduce.apply_sets(reproduce.get_config("quick"), ["eval.nope=1"])
+  with pytest.raises(ValueError, match="unknown config key 'eval.nope'"):
+    reproduce.load_config("quick", ["--config.eval.nope=1"])
   with pytest.raises(ValueError, match="expected one of"):
-    reproduce.get_config("large")
-  c = reproduce.apply_sets(reproduce.get_config("quick"), ["idm.optim.lr=0.01"])
-  with pytest.raises(ValueError, match="no such key"):
-    reproduce.training_config("idm", "tiny", dict(c.idm, bogus=1), "/nonexistent", 4)
-  t = reproduce.training_config("idm", "tiny", c.idm, "/data", 4)
+    reproduce.load_config("large")
+  with pytest.raises(ValueError, match="unknown config key 'idm.bogus'"):
+    reproduce.load_config("quick", ["--config.idm.bogus=1"])
+  c = reproduce.load_config("quick", ["--config.idm.optim.lr=0.01"])
+  t = reproduce.training_config(c, "idm", "/data")
   assert (t.idm.frame_gap, t.idm.action_offset, t.optim.lr, t.data.dir) == (4, 3, 0.01, "/data")
 
 
@@ -150,14 +151,15 @@ def test_data_process_gets_its_xla_flags(tmp_path, monkeypatch):
   assert envs["data"]["XLA_PYTHON_CLIENT_MEM_FRACTION"] == envs["idm"]["XLA_PYTHON_CLIENT_MEM_FRACTION"] == "0.450"
   assert out == {"data": {"kind": "data"}, "idm": {"kind": "idm"}}
   with pytest.raises(ValueError, match="needs parallel_train=true"):
-    reproduce.run(str(tmp_path / "w"), "quick", ["data.xla_flags=--xla_gpu_autotune_level=0"])
+    reproduce.run(str(tmp_path / "w"), "quick",
+                  ["--config.data.xla_flags=--xla_gpu_autotune_level=0"])
   assert not os.path.exists(tmp_path / "w")
 
 
 def test_gpu_config_trains_past_its_warmup():
-  c = reproduce.get_config("gpu")
+  c = reproduce.load_config("gpu")
   for kind in ("planner", "tsr", "idm"):
-    t = reproduce.training_config(kind, c.variant, c[kind], "/data", c.frame_stride)
+    t = reproduce.training_config(c, kind, "/data")
     # the first GPU run's warm-up spanned the whole run; now it ends within the first third
     # (the TSR: 100 of 300 updates)
     assert t.optim.warmup_steps <= t.train.num_steps // 3, kind

@@ -12,11 +12,11 @@ def fake_stages(monkeypatch):
   calls = {"train": [], "eval": 0}
   steps = {"planner": 0, "tsr": 0, "idm": 0}
 
-  def stage_data(c, workdir):
+  def stage_data(c, workdir, overwrite=False):
     return reproduce._record(workdir, "data", {"dir": workdir, "episodes": 1,
                                                "oracle_success_rate": 1.0})
 
-  def stage_train(c, workdir, kind, deadline=None):
+  def stage_train(c, workdir, kind, deadline=None, overwrite=False):
     calls["train"].append((kind, deadline))
     total = int(c[kind]["train"]["num_steps"])
     # with a deadline each command gets through 5 updates; without one, all of them
@@ -35,12 +35,13 @@ def fake_stages(monkeypatch):
 
 
 def test_budget_pauses_training_and_the_rerun_continues(tmp_path, fake_stages):
-  sets = ["planner.train.num_steps=10", "tsr.train.num_steps=5", "idm.train.num_steps=5"]
+  sets = ["--config.planner.train.num_steps=10", "--config.tsr.train.num_steps=5",
+          "--config.idm.train.num_steps=5"]
   t0 = time.time()
   assert reproduce.run(str(tmp_path), "quick", sets, time_budget=600.0) is None
   kinds = [k for k, _ in fake_stages["train"]]
   assert kinds == ["planner", "tsr", "idm"] and fake_stages["eval"] == 0
-  c = reproduce.get_config("quick")
+  c = reproduce.load_config("quick")
   deadline = fake_stages["train"][0][1]
   assert t0 + 600.0 - c.eval_reserve_s <= deadline <= time.time() + 600.0 - c.eval_reserve_s
   with pytest.raises(RuntimeError, match="evaluation was reached"):  # planner finishes now
@@ -51,7 +52,8 @@ def test_budget_pauses_training_and_the_rerun_continues(tmp_path, fake_stages):
 
 
 def test_evaluate_paused_evaluates_what_training_reached(tmp_path, fake_stages):
-  sets = ["planner.train.num_steps=10", "tsr.train.num_steps=5", "idm.train.num_steps=5"]
+  sets = ["--config.planner.train.num_steps=10", "--config.tsr.train.num_steps=5",
+          "--config.idm.train.num_steps=5"]
   with pytest.raises(RuntimeError, match="evaluation was reached"):
     reproduce.run(str(tmp_path), "quick", sets, time_budget=600.0, evaluate_paused=True)
   assert fake_stages["eval"] == 1

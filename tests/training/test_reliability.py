@@ -182,8 +182,7 @@ def test_resume_skips_a_damaged_checkpoint_checks_the_dataset_and_logs_once(tmp_
 def test_nan_parameters_are_an_error_at_load_not_a_zero_table(tmp_path, helpers):
   import jax
   import jax.numpy as jnp
-  from unipi_jax.eval import agent
-  from unipi_jax.training import restore
+  from unipi_jax.eval import trained
   _dataset(tmp_path / "data", helpers)
   work = str(tmp_path / "run")
   c = _idm(helpers, tmp_path / "data", 1)
@@ -191,27 +190,27 @@ def test_nan_parameters_are_an_error_at_load_not_a_zero_table(tmp_path, helpers)
   state = jax.jit(run.init_fn)(jax.random.PRNGKey(0))
   nan = jax.tree.map(lambda x: jnp.full_like(x, jnp.nan), state.ema_params)
   checkpoint.write_config(work, c)
-  restore.write_meta(work, run.inputs)
+  checkpoint.write_meta(work, run.inputs)
   manager = checkpoint.make_manager(work, c)
   checkpoint.save(manager, state.replace(ema_params=nan), c, {"seed": 0})
   manager.wait_until_finished()
-  with pytest.raises(restore.NonFiniteParamsError, match=r"step 0: \d+ of \d+ parameter arrays "
+  with pytest.raises(trained.NonFiniteParamsError, match=r"step 0: \d+ of \d+ parameter arrays "
                      r"hold NaN/Inf \(first: \['"):
-    agent.load_model(work, frame_shape=(8, 8, 3))
-  with pytest.raises(restore.NonFiniteParamsError, match="hold NaN/Inf"):
-    restore.load_trained(work)
-  assert restore.load_trained(work, ema=False).step == 0        # the raw params are finite
+    trained.load_trained(work, frame_shape=(8, 8, 3))
+  with pytest.raises(trained.NonFiniteParamsError, match="hold NaN/Inf"):
+    trained.load_trained(work)
+  assert trained.load_trained(work, ema=False).step == 0        # the raw params are finite
 
 
 def test_text_cond_names_unknown_words_and_too_long_instructions(helpers):
   import ml_collections
   from unipi_jax.text.tokenizer import Tokenizer
-  from unipi_jax.training import restore
+  from unipi_jax.eval import trained
   words = ["put a red block in the box", "put a blue block left of a red block"]
   tok = Tokenizer.train(words * 4, vocab_size=32, model_type="word")
   cfg = ml_collections.ConfigDict({"kind": "planner", "text": {"encoder": "learned",
                                                                 "max_len": 6}})
-  t = restore.Trained(config=cfg, model=None, params=None, tokenizer=tok, step=0)
+  t = trained.Trained(config=cfg, model=None, params=None, tokenizer=tok, step=0)
   out = t.text_cond(["put a red block"])          # 4 words + EOS = 5 <= 6
   assert out["text_ids"].shape == (1, 6) and int(out["text_mask"].sum()) == 5
   with pytest.raises(ValueError, match=r"word\(s\) \['purple'\] are not in the run's vocabulary"):

@@ -7,10 +7,11 @@ import jax
 import numpy as np
 import pytest
 
-from experiments import train as train_cli
+from experiments import cli
 from unipi_jax.data import writer
 from unipi_jax.envs.tasks.paint_place import language
-from unipi_jax.training import load_trained, train_and_evaluate
+from unipi_jax.eval import load_trained
+from unipi_jax.training import train_and_evaluate
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 IDM = os.path.join(REPO, "experiments", "configs", "idm.py")
@@ -18,15 +19,15 @@ IDM = os.path.join(REPO, "experiments", "configs", "idm.py")
 
 def test_unknown_config_key_is_named():
   with pytest.raises(ValueError, match=r"unknown config key 'optim.learning_rate'.*optim has no"):
-    train_cli.check_overrides([f"--config={IDM}:tiny", "--config.optim.learning_rate=1"])
+    cli.check_overrides([f"--config={IDM}:tiny", "--config.optim.learning_rate=1"])
   with pytest.raises(ValueError, match=r"unknown config key 'model.overrides.width'"):
-    train_cli.check_overrides(["--config", f"{IDM}:tiny", "--config.model.overrides.width=3"])
-  train_cli.check_overrides([f"--config={IDM}:tiny", "--config.optim.lr=1"])   # known: fine
+    cli.check_overrides(["--config", f"{IDM}:tiny", "--config.model.overrides.width=3"])
+  cli.check_overrides([f"--config={IDM}:tiny", "--config.optim.lr=1"])   # known: fine
 
 
 def test_unknown_variant_is_named():
   with pytest.raises(ValueError, match=r"config variant 'huge'"):
-    train_cli.load_config(f"{IDM}:huge")
+    cli.load_config_file(f"{IDM}:huge")
 
 
 def _write_dataset(path, helpers):
@@ -51,7 +52,7 @@ def test_cli_trains_and_resumes_idm(tmp_path, helpers):
   assert out.returncode == 0, out.stderr[-3000:]
   assert sorted(os.listdir(work / "checkpoints")) == ["2"]
   # the same workdir with another learning rate is refused (before any data is read)
-  config = train_cli.load_config(f"{IDM}:tiny")
+  config = cli.load_config_file(f"{IDM}:tiny")
   config.data.dir, config.mesh.num_devices = str(tmp_path / "data"), 1
   config.train.tensorboard = False
   config.optim.lr = 0.5

@@ -7,8 +7,8 @@ import jax
 import numpy as np
 import pytest
 
-from unipi_jax.training import NonFiniteError, checkpoint, train_and_evaluate
 from unipi_jax.models import ConditionalVideoModel
+from unipi_jax.training import NonFiniteError, checkpoint, train_and_evaluate
 
 
 def _model(helpers, denoiser=None):

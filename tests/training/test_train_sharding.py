@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from jax.sharding import PartitionSpec as P
 
-from unipi_jax.training import batches, loop, sharding
 from unipi_jax.models import ConditionalVideoModel
+from unipi_jax.training import batches, loop, sharding
 
 
 def test_fsdp_spec_picks_largest_divisible_axis():

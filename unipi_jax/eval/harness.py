@@ -15,7 +15,6 @@ functions of a UniPi workdir's policies and calls `evaluate` with them.
 """
 from __future__ import annotations
 
-import dataclasses
 import os
 import time
 from typing import Callable, Optional

@@ -43,7 +43,7 @@ import numpy as np
 from unipi_jax import atomic
 from unipi_jax.envs.tasks.paint_place import oracle
 from unipi_jax.eval import agent as agent_lib
-from unipi_jax.eval import policies, report
+from unipi_jax.eval import policies
 from unipi_jax.eval import rollout as rollout_lib
 from unipi_jax.eval import workdir as workdir_lib
 from unipi_jax.eval.replay import Perturbation, demo_labels, replay_setup, with_perturbation

@@ -14,7 +14,6 @@ the U-Net's cross-attention sees only its learned null token.
 from typing import Any, Optional
 
 import flax.linen as nn
-import jax.numpy as jnp
 
 
 class ConditionalVideoModel(nn.Module):

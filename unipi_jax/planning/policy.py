@@ -35,6 +35,7 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 
+from unipi_jax.envs import robot
 from unipi_jax.planning import actions as actions_lib
 
 ACTION_MODES = ("interpolate", "hold")
@@ -113,7 +114,6 @@ def joint_targets(prev_target: jax.Array, action: jax.Array, cfg: ExecutionConfi
                      f"{space.name!r} action space")
   if not space.is_tip:
     return action
-  from unipi_jax.envs import robot
   rot = robot.top_down_rot(jnp.float32(robot.TOOL_YAW))
   solve = lambda tip, q0: robot.ik(tip, rot, q0, iterations=int(cfg.ik_iterations))
   lead = action.shape[:-1]

@@ -13,6 +13,9 @@ from typing import Any, Optional
 import jax
 import numpy as np
 
+from unipi_jax.data.dataset import DemoDataset
+from unipi_jax.text.t5_loader import load_t5_encoder, load_t5_tokenizer
+from unipi_jax.text.tokenizer import Tokenizer
 from unipi_jax.training import batches
 
 TOKENIZER_FILE = "tokenizer.model"
@@ -44,7 +47,6 @@ class Inputs:
 
 def read_episodes(config):
   """({"frames", "actions", "instruction"} numpy arrays, stored frame stride) of `config.data.dir`."""
-  from unipi_jax.data.dataset import DemoDataset
   if not config.data.dir:
     raise ValueError("config.data.dir is empty; set --config.data.dir=PATH to a dataset "
                      "written by experiments/generate_data.py")
@@ -55,12 +57,10 @@ def read_episodes(config):
 
 def get_tokenizer(config, workdir, sentences):
   """The workdir's tokenizer if it has one, else one trained on `sentences` and saved there."""
-  from unipi_jax.text.tokenizer import Tokenizer
   path = os.path.join(workdir, TOKENIZER_FILE)
   if os.path.exists(path):
     return Tokenizer.load(path)
   if config.text.encoder == "t5":
-    from unipi_jax.text.t5_loader import load_t5_tokenizer
     tok = load_t5_tokenizer(config.text.t5_dir)
     if tok is None:
       raise ValueError(f"text.t5_dir={config.text.t5_dir!r} holds no spiece.model")
@@ -74,7 +74,6 @@ def get_tokenizer(config, workdir, sentences):
 
 def t5_embeddings(config, ids, mask):
   """Frozen T5 encoder outputs float32[U, L, D] for the instruction table (cached once)."""
-  from unipi_jax.text.t5_loader import load_t5_encoder
   module, variables = load_t5_encoder(config.text.t5_dir)
   emb = jax.jit(module.apply)(variables, ids, mask)
   return np.asarray(jax.device_get(emb), np.float32)

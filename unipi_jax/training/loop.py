@@ -24,6 +24,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from unipi_jax import locks
+from unipi_jax.data import store
 from unipi_jax.training import batches, checkpoint, inputs as inputs_lib, networks, sharding
 from unipi_jax.training import steps as steps_lib, videos
 from unipi_jax.training.metrics import MetricBuffer, MetricWriter, NonFiniteError
@@ -123,7 +124,6 @@ def check_sizes(config):
 
 def dataset_fingerprint(data_dir):
   """sha256 of a dataset's identity: its shards' checksums, array specs and generation config."""
-  from unipi_jax.data import store
   m = store.load_manifest(data_dir)
   ident = {"shards": [e and e["sha256"] for e in m["shards"]], "arrays": m["arrays"],
            "config": m.get("config"), "episodes": m["episodes"]}

@@ -16,8 +16,10 @@ import optax
 from unipi_jax.diffusion.guidance import TEXT_KEYS, drop_condition
 from unipi_jax.diffusion.objectives import diffusion_loss
 from unipi_jax.diffusion.schedules import cosine_schedule
-from unipi_jax.training import batches
 from unipi_jax.models import to_float
+from unipi_jax.planning import actions as actions_lib
+from unipi_jax.training import augment as augment_lib
+from unipi_jax.training import batches
 from unipi_jax.training.state import ema_decay_at, step_rng
 
 
@@ -88,8 +90,6 @@ def idm_loss(params, batch, rng, *, model, config, augment=True):
   by forward kinematics), "suction_acc". "action_mae" is over the regressed
   channels (all 7 for "joints_raw", the normalised position otherwise).
   """
-  from unipi_jax.planning import actions as actions_lib
-  from unipi_jax.training import augment as augment_lib
   space = actions_lib.space_of_config(config)
   frames = to_float(batch["frames"])
   idm_cfg = config.get("idm", {})

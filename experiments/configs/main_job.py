@@ -1,0 +1,138 @@
+"""The main job (experiments/reproduce.py): data, planner, TSR, IDM and evaluation in one config.
+
+  python -m experiments.reproduce --workdir runs/quickstart                   # "quick", a CPU
+  python -m experiments.reproduce --workdir runs/gpu --config gpu             # one GPU
+  python -m experiments.reproduce --workdir DIR --config.planner.train.num_steps=500
+
+`--config NAME` is short for `--config=experiments/configs/main_job.py:NAME`;
+`--config.KEY=VALUE` overrides any key below (an unknown key is an error). The
+planner, tsr and idm sections are whole training configs (those of
+experiments/configs/{planner,tsr,idm}.py with the main job's values); the main job
+sets their data.dir to DIR/data. `eval` is the section experiments/evaluate.py
+fills from its flags (unipi_jax.eval.policies.options_from_config reads both).
+
+Timing convention (paper A.1): plan frames are 4 control steps apart (the TSR
+output, 20 frames); the coarse plan takes every 8th step (10 frames); the
+inverse dynamics is trained on (x_t, x_{t+4}) -> a_{t+3}, the target the arm
+reaches at x_{t+4} (idm.idm.frame_gap, idm.idm.action_offset), and its action
+is executed over the 4 control steps (planning.policy).
+
+"quick" is sized for a 2-core CPU (24x32 frames, tiny models, a few hundred
+updates): it exercises every stage, its success rates are not meaningful.
+"gpu" is the 10-minute run on one accelerator (48x64, "compact" U-Nets, the
+three models trained at once in separate processes); "gpu_long" continues it in
+the same workdir with more updates. BUILD.md section 5 has the measurements
+behind these sizes.
+"""
+import dataclasses
+
+import ml_collections
+
+from experiments.configs import common, idm, planner, tsr
+from unipi_jax.envs import registry
+
+FRAME_STRIDE = 4   # control steps between plan frames (A.1)
+
+
+def _env_config(name):
+  """Every field of environment `name` but those the main job sets (split, resolution)."""
+  fields = dataclasses.asdict(registry.make_config(name))
+  return ml_collections.ConfigDict(
+      {k: v for k, v in fields.items() if k not in ("split", "height", "width")})
+
+
+def _common(variant):
+  c = ml_collections.ConfigDict()
+  c.env = "paint_place"
+  c.env_config = _env_config(c.env)
+  c.resolution = "48x64"
+  c.data = ml_collections.ConfigDict(dict(episodes=64, batch=64, seed=0, split="seen",
+                                          compress=True, xla_flags=""))
+  # train planner, TSR and IDM in three processes at once (they share one accelerator:
+  # one compiles while another trains; the data stage also runs in a child process);
+  # off, every stage runs one after another in this process
+  c.parallel_train = False
+  # with --time_budget: seconds kept for the evaluation and report after training stops
+  c.eval_reserve_s = 120.0
+  c.planner = planner.get_config(variant)
+  c.tsr = tsr.get_config(variant)
+  c.idm = idm.get_config(variant)
+  c.idm.idm.frame_gap = FRAME_STRIDE
+  c.idm.idm.action_offset = FRAME_STRIDE - 1
+  c.eval = common.eval_config()
+  return c
+
+
+def quick_config():
+  """2-core CPU: every stage in about 5 minutes once installed."""
+  c = _common("tiny")
+  c.resolution = "24x32"
+  c.data.episodes, c.data.batch = 16, 16
+  for kind in ("planner", "tsr"):
+    c[kind].train.num_steps, c[kind].train.batch_size = 20, 8
+  c.idm.train.num_steps, c.idm.train.batch_size = 100, 32
+  c.eval.episodes, c.eval.batch = 4, 4
+  return c
+
+
+def gpu_config():
+  """One H100: the 10-minute run (48x64, "compact" planner and temporal SR).
+
+  The planner and TSR see a quarter of their clips start mid-episode (so
+  replanning is in distribution) and weight the pixels that change 5x (the arm
+  and the moved block are a few percent of a frame). Sampling: 16 DDIM steps
+  with guidance 1 (coarse), 8 without guidance (temporal SR, conditioned on the
+  coarse plan), 200 fresh scenes per cell, open loop.
+  """
+  c = _common("gpu")
+  c.resolution = "48x64"
+  c.parallel_train = True
+  c.data.episodes, c.data.batch, c.data.compress = 4096, 4096, False
+  # the data stage's programs (physics, IK, rendering) have no convolutions or large
+  # matmuls worth autotuning; its process compiles with autotuning off
+  c.data.xla_flags = "--xla_gpu_autotune_level=0"
+  for kind in ("planner", "tsr", "idm"):
+    t = c[kind].train
+    t.log_every, t.checkpoint_every, t.sample_every, t.progress_bar = 100, 500, 0, False
+  for kind, steps, batch in (("planner", 2500, 64), ("tsr", 1500, 32)):
+    k = c[kind]
+    k.train.num_steps, k.train.batch_size = steps, batch
+    k.model.name = "compact"
+    k.optim.warmup_steps = 100
+    k.video.random_start, k.video.start_stride = 0.25, 4
+    k.diffusion.change_weight = 4.0
+  c.idm.train.num_steps, c.idm.train.checkpoint_every = 6000, 2000
+  c.idm.idm.num_episodes = 0
+  c.idm.optim.warmup_steps, c.idm.optim.lr = 200, 3e-4
+  c.eval.episodes, c.eval.batch, c.eval.num_steps, c.eval.tsr_num_steps = 400, 100, 16, 8
+  c.eval.tsr_guidance_weight, c.eval.videos = 0.0, 4
+  return c
+
+
+def gpu_long_config():
+  """The gpu run continued: same workdir, models and data, more updates.
+
+  In one more command of 10 minutes, `--time_budget 540 --evaluate_paused`
+  stops training in time to evaluate open and closed loop and to run the
+  diagnostic ladder (the report gives the updates each model reached). Without
+  --evaluate_paused, commands resume until the budgets below are reached.
+  """
+  c = gpu_config()
+  c.planner.train.num_steps = 10000
+  c.tsr.train.num_steps = 6000
+  c.idm.train.num_steps = 20000
+  c.eval_reserve_s = 230.0
+  c.eval.closed_replan_every = 5
+  c.eval.closed_episodes = 200
+  c.eval.ladder = "replay,idm"
+  return c
+
+
+CONFIGS = {"quick": quick_config, "gpu": gpu_config, "gpu_long": gpu_long_config}
+
+
+def get_config(arg=None):
+  name = (arg or "quick").strip()
+  if name not in CONFIGS:
+    raise ValueError(f"--config {name!r}; expected one of {sorted(CONFIGS)}")
+  return CONFIGS[name]()
