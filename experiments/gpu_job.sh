@@ -12,7 +12,7 @@
 # to $OUT/extra.log. With EXPORT_COMMIT set, the trained weights are then exported
 # (experiments.export_pretrained, provenance: that commit, this command, the card)
 # and come back as $OUT/pretrained.tar.part-* (15 MiB pieces; `cat` them into tar).
-# REPRODUCE_ARGS adds arguments to reproduce (e.g. --evaluate_paused).
+# REPRODUCE_ARGS adds arguments to reproduce (e.g. --evaluate_paused, --config.eval.episodes=64).
 set -uo pipefail
 CONFIG=${1:?config}; BUDGET=${2:?seconds}; WORKDIR=${3:-runs/gpu}
 shift 2; [ $# -gt 0 ] && [ "$1" != "--" ] && shift

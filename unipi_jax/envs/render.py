@@ -55,8 +55,7 @@ class RenderConfig:
     shadows: cast one shadow ray per pixel towards the first shadow-casting light.
     method: how the nearest hit is found (all give the same image):
       "auto" (default): "unrolled" when JAX's default backend is a GPU (fastest
-        there: 1.03M vs 0.72M frames/s for "loop" at 48x64, batch 16384, one
-        H100), else "loop" (fastest on CPU);
+        there; BUILD.md section 5), else "loop" (fastest on CPU);
       "loop": lax.fori_loop over the geoms of each type, the
         running depth key carried in memory; "unrolled": the same running min
         unrolled at trace time (one fused kernel if the compiler keeps it

@@ -37,7 +37,7 @@ class Rollout:
 
   Attributes:
     success: bool[B] task success on the final state.
-    goal: int32[B, 4] the instruction goals (see envs.language).
+    goal: int32[B, 4] the instruction goals (see envs.tasks.paint_place.language).
     frames: uint8[B, N + 1, H, W, 3] observations every `frame_stride` control steps.
     plans: uint8[B, P, T, H, W, 3] the video plans made (P = 0 for the oracle).
     controls: float32[B, S, 7] the control actions sent to the environment.
