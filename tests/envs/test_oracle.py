@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 from unipi_jax.data import generate
+from unipi_jax.envs import registry, robot
 from unipi_jax.envs.tasks.paint_place import language as L
-from unipi_jax.envs import oracle, registry, robot
+from unipi_jax.envs.tasks.paint_place import oracle
 
 LENGTH = 80
 BATCH = 8
