@@ -55,8 +55,7 @@ class RenderConfig:
     shadows: cast one shadow ray per pixel towards the first shadow-casting light.
     method: how the nearest hit is found (all give the same image):
       "auto" (default): "unrolled" when JAX's default backend is a GPU (fastest
-        there: 1.03M vs 0.72M frames/s for "loop" at 48x64, batch 16384, one
-        H100), else "loop" (fastest on CPU);
+        there; BUILD.md section 5), else "loop" (fastest on CPU);
       "loop": lax.fori_loop over the geoms of each type, the
         running depth key carried in memory; "unrolled": the same running min
         unrolled at trace time (one fused kernel if the compiler keeps it
@@ -518,12 +517,6 @@ def _check_inputs(r, geom_xpos, geom_xmat, geom_rgba):
     raise ValueError(f"geom_rgba has shape {geom_rgba.shape}; expected ({g}, 4)")
   return geom_xpos, geom_xmat.reshape(g, 3, 3), geom_rgba
 
-
-
-def benchmark_render(batch, height, width, **kwargs):
-  """Frames/s of `render` under jit(vmap); see `unipi_jax.envs.render_bench.benchmark_render`."""
-  from unipi_jax.envs import render_bench  # noqa: PLC0415 (render_bench imports this module)
-  return render_bench.benchmark_render(batch, height, width, **kwargs)
 
 
 def model_rgba(mj_model):
