@@ -14,7 +14,7 @@ from unipi_jax.models.configs import get_unet_config
 from unipi_jax.models.unet3d import UNet3D
 from unipi_jax.planning import actions as actions_lib
 from unipi_jax.training import baselines as bl
-from unipi_jax.training.modules import ConditionalVideoModel
+from unipi_jax.models.video_model import ConditionalVideoModel
 
 T, E, H, W = 16, 3, 8, 8
 

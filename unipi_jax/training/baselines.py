@@ -30,7 +30,7 @@ import optax
 from unipi_jax.diffusion.guidance import TEXT_KEYS, drop_condition
 from unipi_jax.diffusion.objectives import diffusion_loss
 from unipi_jax.planning import actions as actions_lib
-from unipi_jax.training.modules import to_float
+from unipi_jax.models.frames import to_float
 
 KINDS = ("bc", "diffuser")
 
