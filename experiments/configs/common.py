@@ -8,10 +8,18 @@ from ml_collections import config_dict
 
 
 def base_config(kind):
-  """Defaults of a `kind` run ("planner", "tsr" or "idm"), paper values where A.1/A.2 give them."""
+  """Defaults of a `kind` run ("planner", "tsr", "idm", or a baseline's "bc" / "diffuser"),
+  paper values where A.1/A.2 give them."""
   c = ml_collections.ConfigDict()
   c.kind = kind
   c.seed = 0
+  if kind == "bc":   # only in baseline runs (the other kinds' recorded configs stay as they were)
+    c.bc = ml_collections.ConfigDict()
+    c.bc.observation = "image"    # "image" (frames) or "state" (arm joint angles)
+    c.bc.context = 4              # appendix B: 4 observations ...
+    c.bc.context_stride = 4       # ... 4 control steps apart
+    c.bc.horizon = 1              # actions predicted at once (BC 1, TT 8)
+    c.bc.execute_every = 1        # evaluation: actions executed before predicting again
 
   c.data = ml_collections.ConfigDict()
   c.data.dir = ""                 # dataset written by experiments/generate_data.py
@@ -139,6 +147,18 @@ def unet_overrides():
   o.attention_impl = config_dict.placeholder(str)
   o.base_channels = config_dict.placeholder(int)
   o.num_res_blocks = config_dict.placeholder(int)
+  return o
+
+
+def policy_overrides():
+  """PolicyTransformerConfig fields exposed as config keys (None: keep the named config's value)."""
+  o = ml_collections.ConfigDict()
+  o.width = config_dict.placeholder(int)
+  o.num_layers = config_dict.placeholder(int)
+  o.num_heads = config_dict.placeholder(int)
+  o.conv_features = config_dict.placeholder(int)
+  o.dropout = config_dict.placeholder(float)
+  o.dtype = config_dict.placeholder(str)
   return o
 
 

@@ -20,7 +20,9 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
-KINDS = ("planner", "tsr", "idm")
+from unipi_jax.training import baselines
+
+KINDS = ("planner", "tsr", "idm") + baselines.KINDS
 
 
 @functools.lru_cache(maxsize=4)
@@ -61,7 +63,9 @@ def step_indices(config, step, num_episodes, episode_len):
   episode = episode_indices(seed, step, b, num_episodes)
   rng = np.random.default_rng([seed, step, 1])
   p = random_start_fraction(config)
-  if config.kind == "idm":
+  if config.kind in baselines.KINDS:
+    start = baselines.step_starts(config, rng, b, episode_len)
+  elif config.kind == "idm":
     start = rng.integers(0, episode_len - config.idm.frame_gap + 1, size=b)
   elif p > 0:
     g = start_stride(config)
@@ -99,6 +103,11 @@ def frame_step(config, episode_len):
   """
   if config.kind == "idm":
     return 1
+  if config.kind in baselines.KINDS:
+    g = start_stride(config)
+    if config.kind == "bc":
+      g = math.gcd(g, int(config.bc.context_stride))
+    return g if episode_len % g == 0 else 1
   v = config.video
   g = math.gcd(v.stride, v.lowres_stride) if config.kind == "tsr" else v.stride
   if random_start_fraction(config) > 0:
@@ -135,6 +144,8 @@ def select(config, data, idx, step=1):
     actions[start + action_offset].
   `step` is the frame subsampling of `data["frames"]` (see `frame_step`).
   """
+  if config.kind in baselines.KINDS:
+    return baselines.select(config, data, idx, step)
   xp = np if isinstance(data["frames"], np.ndarray) else jnp
   e, s = idx["episode"], idx["start"]
   if config.kind == "idm":
@@ -156,6 +167,9 @@ def check_config(config, episode_len):
   """ValueError unless the clip geometry of `config` fits episodes of length T."""
   if config.kind not in KINDS:
     raise ValueError(f"kind={config.kind!r}; expected one of {KINDS}")
+  if config.kind in baselines.KINDS:
+    baselines.check_config(config, episode_len)
+    return
   if config.kind == "idm":
     g, off = config.idm.frame_gap, config.idm.action_offset
     if not 1 <= g <= episode_len or not 0 <= off < g:

@@ -46,13 +46,17 @@ class Inputs:
 
 
 def read_episodes(config):
-  """({"frames", "actions", "instruction"} numpy arrays, stored frame stride) of `config.data.dir`."""
+  """({"frames", "actions", "instruction"} numpy arrays, stored frame stride) of `config.data.dir`;
+  also "qpos" (arm joint angles) for a state-based behaviour-cloning run."""
   if not config.data.dir:
     raise ValueError("config.data.dir is empty; set --config.data.dir=PATH to a dataset "
                      "written by experiments/generate_data.py")
   ds = DemoDataset.open(config.data.dir, verify=config.data.verify)
   stride = int((ds.manifest.get("config") or {}).get("frame_stride", 1))
-  return ds.load(["frames", "actions", "instruction"]), stride
+  keys = ["frames", "actions", "instruction"]
+  if config.kind == "bc" and config.bc.observation == "state":
+    keys.append("qpos")
+  return ds.load(keys), stride
 
 
 def get_tokenizer(config, workdir, sentences):
@@ -129,6 +133,14 @@ def load_inputs(config, workdir, episodes=None, stored_stride=1):
   step, skip = stored_frame_step(config, episode_len, stored_stride)
   arrays = {"frames": episodes["frames"][:, ::skip], "actions": episodes["actions"].astype(np.float32),
             "instr": np.array([index[s] for s in instr_all], np.int32)}
+  if config.kind == "bc" and config.bc.observation == "state":
+    if "qpos" not in episodes:
+      raise ValueError("bc.observation='state' needs the demos' arm joint angles (qpos); the "
+                       "dataset has none")
+    if stored_stride != 1:
+      raise ValueError(f"bc.observation='state' needs qpos at every control step; the dataset "
+                       f"stores every {stored_stride}-th")
+    arrays["qpos"] = episodes["qpos"].astype(np.float32)
   tokenizer = None
   train, holdout = _split(arrays, total - config.data.holdout)
   train = {k: v[:n_train] for k, v in train.items()}

@@ -170,7 +170,8 @@ class Evaluator:
       idx = {"episode": np.arange(k, dtype=np.int32), "start": np.zeros(k, np.int32)}
       self.batch = batches.select(cfg, run.inputs.holdout, idx, run.inputs.frame_step)
     self.eval_loss = jax.jit(steps_lib.make_eval_step(cfg, run.model))
-    self.sample = None if cfg.kind == "idm" else jax.jit(videos.make_sample_fn(cfg, run.model))
+    self.sample = (jax.jit(videos.make_sample_fn(cfg, run.model))
+                   if cfg.kind in ("planner", "tsr") else None)
 
   def __call__(self, state, step, writer):
     if self.batch is None:

@@ -4,6 +4,9 @@ planner / tsr: `ConditionalVideoModel(UNet3D, TextEncoder)` (the learned text
 encoder is trained jointly; its parameters sit under "text_encoder") or
 `ConditionalVideoModel(UNet3D, None)` with a frozen T5's cached embeddings.
 idm: `InverseDynamics` on frame pairs.
+bc: `PolicyTransformer` (the transformer BC / TT baselines) with the learned text encoder.
+diffuser: `ConditionalVideoModel(UNet3D)` diffusing actions replicated over the pixels
+  (the state-based diffusion baseline), conditioned on an RGB first frame and text.
 
 The example inputs `init` needs come from a training batch (`example_batch` ->
 `model_inputs`) or, without a dataset, from the frame shape (`example_inputs`);
@@ -17,9 +20,10 @@ import numpy as np
 
 from unipi_jax.models import ConditionalVideoModel, InverseDynamics, UNet3D, to_float
 from unipi_jax.models.configs import DTYPES, get_idm_config, get_unet_config
+from unipi_jax.models.policy_transformer import PolicyTransformer, get_policy_config
 from unipi_jax.planning.actions import space_of_config
 from unipi_jax.text.encoder import CONFIGS, TextEncoder
-from unipi_jax.training import batches
+from unipi_jax.training import baselines, batches
 from unipi_jax.training.state import TrainState
 from unipi_jax.training.steps import video_cond
 
@@ -30,7 +34,18 @@ def unet_config(config):
   if overrides.get("attention_impl") == "cudnn" and jax.default_backend() != "gpu":
     raise ValueError(f"model.overrides.attention_impl='cudnn' needs a CUDA GPU, but JAX's backend "
                      f"is {jax.default_backend()!r}; set it to None (XLA attention) here")
+  if config.kind == "diffuser":
+    overrides.update(out_channels=space_of_config(config).dim, cond_channels=3)
   return get_unet_config(config.model.name, temporal_sr=config.kind == "tsr", **overrides)
+
+
+def policy_config(config):
+  """The `PolicyTransformerConfig` of a bc run: the named sizes, the bc section's inputs and
+  horizon, the run's action space."""
+  overrides = {k: v for k, v in dict(config.model.overrides).items() if v is not None}
+  return get_policy_config(config.model.name, observation=config.bc.observation,
+                           context=int(config.bc.context), horizon=int(config.bc.horizon),
+                           action_dim=space_of_config(config).dim, **overrides)
 
 
 def text_encoder(config, vocab_size):
@@ -50,6 +65,8 @@ def build_model(config, vocab_size=0):
     overrides = {k: v for k, v in dict(config.model.overrides).items() if v is not None}
     overrides.setdefault("action_dim", space_of_config(config).dim)
     return InverseDynamics(get_idm_config(config.model.name, **overrides))
+  if config.kind == "bc":
+    return PolicyTransformer(policy_config(config), text_encoder=text_encoder(config, vocab_size))
   return ConditionalVideoModel(unet=UNet3D(unet_config(config)),
                                text_encoder=text_encoder(config, vocab_size))
 
@@ -64,6 +81,14 @@ def model_inputs(config, batch):
   """The positional arguments of `model.apply` for `batch` (noise-free zeros for video)."""
   if config.kind == "idm":
     return (to_float(batch["frames"]),)
+  if config.kind == "bc":
+    return baselines.bc_inputs(config, batch)
+  if config.kind == "diffuser":
+    first = to_float(batch["first_frame"])
+    video = baselines.action_video(baselines.action_targets(config, batch["action"]),
+                                   *first.shape[1:3])
+    cond = {k: batch[k] for k in ("text_ids", "text", "text_mask") if k in batch}
+    return (jnp.zeros_like(video), jnp.zeros(video.shape[:1]), dict(cond, first_frame=first))
   video = to_float(batch["video"])
   return (jnp.zeros_like(video), jnp.zeros(video.shape[:1]), video_cond(batch))
 
@@ -89,6 +114,13 @@ def example_inputs(config, frame_shape, text_dim=None):
   if config.kind == "tsr":
     n_lo = t * config.video.stride // config.video.lowres_stride
     cond["lowres"] = jnp.zeros((1, n_lo, h, w, c))
+  if config.kind == "bc":
+    n = int(config.bc.context)
+    obs = jnp.zeros((1, n, h, w, c)) if config.bc.observation == "image" else jnp.zeros((1, n, 6))
+    return (obs, {k: v for k, v in cond.items() if k != "first_frame"})
+  if config.kind == "diffuser":
+    dim = space_of_config(config).dim
+    return (jnp.zeros((1, t, h, w, dim)), jnp.zeros((1,)), cond)
   return (jnp.zeros((1, t, h, w, c)), jnp.zeros((1,)), cond)
 
 

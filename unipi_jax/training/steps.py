@@ -19,7 +19,7 @@ from unipi_jax.diffusion.schedules import cosine_schedule
 from unipi_jax.models import to_float
 from unipi_jax.planning import actions as actions_lib
 from unipi_jax.training import augment as augment_lib
-from unipi_jax.training import batches
+from unipi_jax.training import baselines, batches
 from unipi_jax.training.state import ema_decay_at, step_rng
 
 
@@ -117,6 +117,11 @@ def loss_fn(config, model):
   """`(params, batch, rng) -> (loss, aux)` for `config.kind`."""
   if config.kind not in batches.KINDS:
     raise ValueError(f"kind={config.kind!r}; expected one of {batches.KINDS}")
+  if config.kind == "bc":
+    return functools.partial(baselines.bc_loss, model=model, config=config)
+  if config.kind == "diffuser":
+    return functools.partial(baselines.diffuser_loss, model=model, config=config,
+                             schedule=noise_schedule(config))
   fn = idm_loss if config.kind == "idm" else video_loss
   return functools.partial(fn, model=model, config=config)
 
