@@ -8,6 +8,8 @@ Policies (`BUILDERS`):
   oracle      the scripted oracle through the same harness
   idm_oracle  the inverse dynamics on the oracle's own video (UniPi with a perfect planner)
   replay      the demos' plan-level labels through the executor (`eval.replay`)
+  baseline    a Table 1 baseline run (`policy/`: transformer BC / TT or state-based
+              diffusion, `eval.baselines`) through the same executor
 
 A builder `(paths, env, options, abstract) -> Policy` restores what its policy
 needs from the workdir (`eval.workdir` layout; with `abstract`, parameter shapes
@@ -24,6 +26,7 @@ from typing import Callable, Optional
 import jax
 
 from unipi_jax.eval import agent as agent_lib
+from unipi_jax.eval import baselines as baselines_lib
 from unipi_jax.eval import harness, replay
 from unipi_jax.eval import rollout as rollout_lib
 from unipi_jax.eval import workdir as workdir_lib
@@ -188,8 +191,35 @@ def build_replay(paths, env, options: Options, abstract: bool = False) -> Policy
                 "The demos' plan-level labels replayed through the executor")
 
 
+def baseline_episode_fn(env, act, params, num_actions: int, context: int, execute_every: int,
+                        execution) -> rollout_lib.BoundJit:
+  """jit((goal, keys, text) -> Rollout) of a baseline's context policy, `params` bound."""
+  fn = jax.jit(lambda p, goal, keys, text: rollout_lib.context_episodes(
+      env, act, p, goal, keys, text, num_actions=num_actions, context=context,
+      execute_every=execute_every, execution=execution))
+  return rollout_lib.BoundJit(fn, (params,))
+
+
+def build_baseline(paths, env, options: Options, abstract: bool = False) -> Policy:
+  """The baseline run in `paths["policy"]` (a `bc` or `diffuser` training run)."""
+  trained = _load(paths[workdir_lib.POLICY], env, abstract)
+  act, context, every, execution = baselines_lib.baseline_policy(
+      trained, options.coarse_sampling, options.execution)
+  n = options.num_actions or default_num_actions(env, execution.frame_stride)
+  name = trained.config.get("baseline", trained.config.kind)
+  settings = dict(baseline=name, execution=str(execution), plan_actions=n, context=context,
+                  execute_every=every, **_runs({"policy": trained}))
+  if trained.config.kind == "diffuser":
+    settings["sampling"] = str(options.coarse_sampling)
+  encode = lambda goals: {"text": rollout_lib.encode_goals(trained.tokenizer, goals,
+                                                           trained.config.text.max_len)}
+  return Policy(baseline_episode_fn(env, act, trained.params, n, context, every, execution),
+                encode, settings, f"Baseline {name}: task completion on seen and novel instructions",
+                {"policy": trained})
+
+
 BUILDERS = {"unipi": build_unipi, "oracle": build_oracle, "idm_oracle": build_idm_oracle,
-            "replay": build_replay}
+            "replay": build_replay, "baseline": build_baseline}
 POLICIES = tuple(BUILDERS)
 
 

@@ -27,6 +27,7 @@ import numpy as np
 from unipi_jax.envs.tasks.paint_place import language
 from unipi_jax.models.frames import to_float, to_uint8
 from unipi_jax.planning import actions as actions_lib
+from unipi_jax.planning import context_policy
 from unipi_jax.planning import planner as planner_lib
 from unipi_jax.planning import policy as policy_lib
 
@@ -213,6 +214,30 @@ def idm_oracle_episodes(env, idm_apply: Callable, idm_params, goal: jax.Array, k
   return Rollout(success=jax.vmap(env.success)(final), goal=goal,
                  frames=to_uint8(frames), plans=ref.frames[:, None, 1:],
                  controls=controls, progress=final_progress(env, final))
+
+
+def context_episodes(env, act: Callable, params, goal: jax.Array, keys: jax.Array, text: dict, *,
+                     num_actions: int, context: int, execute_every: int,
+                     execution: policy_lib.ExecutionConfig) -> Rollout:
+  """B episodes of a context policy (the Table 1 baselines, `planning.context_policy`); pure.
+
+  `act(params, frames [B,C,H,W,3], joints [B,C,6], text, rng) -> float[B,K,dim]` returns
+  decoded plan-level actions of `execution.action_space`; the same reset, executor and
+  success check as UniPi's episodes. `plans` is empty ([B, 0, 0, H, W, 3]).
+  """
+  states = jax.vmap(env.reset)(keys, goal)
+  r_act = jax.random.fold_in(keys[0], 1 << 20)
+  fns = context_policy.ContextFns(
+      step=jax.vmap(env.step), observe=_observe(env), arm_joints=jax.vmap(env.arm_qpos),
+      act=lambda frames, joints, r: act(params, frames, joints, text, r))
+  final, out = context_policy.run_context_policy(
+      fns, states, r_act, num_actions=num_actions, context=context, execute_every=execute_every,
+      cfg=execution)
+  frames = to_uint8(out["frames"])
+  h, w = frames.shape[2:4]
+  return Rollout(success=jax.vmap(env.success)(final), goal=goal, frames=frames,
+                 plans=jnp.zeros((goal.shape[0], 0, 0, h, w, 3), jnp.uint8),
+                 controls=out["controls"], progress=final_progress(env, final))
 
 
 def episode_keys(seed: int, indices: np.ndarray) -> jax.Array:

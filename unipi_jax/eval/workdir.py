@@ -13,11 +13,13 @@ from unipi_jax.envs import registry
 from unipi_jax.training import checkpoint
 
 DATA, PLANNER, TSR, IDM = "data", "planner", "tsr", "idm"
+POLICY = "policy"   # a baseline row's trained policy (experiments.tables)
 
 
 def paths(workdir: str, dirs: Optional[dict] = None) -> dict:
-  """{"data", "planner", "tsr", "idm": folder}: under `workdir`, unless `dirs` names one."""
-  out = {k: os.path.join(workdir, k) for k in (DATA, PLANNER, TSR, IDM)}
+  """{"data", "planner", "tsr", "idm", "policy": folder}: under `workdir`, unless `dirs`
+  names one."""
+  out = {k: os.path.join(workdir, k) for k in (DATA, PLANNER, TSR, IDM, POLICY)}
   out.update(dirs or {})
   return out
 
