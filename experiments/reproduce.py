@@ -122,6 +122,12 @@ def stage_data(c, workdir, overwrite=False):
 TRAIN_STAGES = ("planner", "tsr", "idm")
 
 
+def train_stages(c):
+  """The models the main job trains: no TSR when the evaluation plans without the temporal
+  hierarchy (`eval.use_tsr` off, the Table 3 ablation: the planner makes the dense plan)."""
+  return tuple(k for k in TRAIN_STAGES if k != "tsr" or c.eval.use_tsr)
+
+
 def stage_train(c, workdir, kind, deadline=None, overwrite=False):
   """Trains `kind`; with `deadline` (time.time()) it may stop early at a checkpoint."""
   config = training_config(c, kind, os.path.join(workdir, workdir_lib.DATA))
@@ -287,8 +293,9 @@ def stage_eval_compile(c, workdir, timeout_s=3600.0):
   Waits until each training run has written its config and tokenizer (at its
   start), then lowers the evaluation with parameter shapes only and compiles it.
   """
-  need = [os.path.join(workdir, k, checkpoint.CONFIG_FILE) for k in TRAIN_STAGES]
-  need += [os.path.join(workdir, k, inputs_lib.TOKENIZER_FILE) for k in ("planner", "tsr")]
+  need = [os.path.join(workdir, k, checkpoint.CONFIG_FILE) for k in train_stages(c)]
+  need += [os.path.join(workdir, k, inputs_lib.TOKENIZER_FILE) for k in train_stages(c)
+           if k != "idm"]
   _wait_for(need, timeout_s)
   t0 = time.perf_counter()
   options, args = eval_setup(c)
@@ -306,7 +313,7 @@ def write_report(workdir, c, name, stages, seconds, results):
               "oracle success on the demos": stages["data"]["oracle_success_rate"],
               **{f"{k} updates": (f"{stages[k]['steps']} of {stages[k]['num_steps']} (time budget)"
                                   if not stages[k].get("complete", True) else stages[k]["steps"])
-                 for k in ("planner", "tsr", "idm")},
+                 for k in train_stages(c)},
               **results["settings"]}
   timing = "Stage wall times (s): " + ", ".join(f"{k} {v:.0f}" for k, v in seconds.items())
   timing += (f"; the evaluation loaded {results['compile_s_saved_by_cache']:.0f} s of compilation "
@@ -340,7 +347,7 @@ def check_config(c):
   registry.make_config(c.env, **env_config(c))
   if c.eval.ladder:
     ladder.check_rungs(c.eval.ladder)   # an unknown rung fails before any stage runs
-  for kind in TRAIN_STAGES:
+  for kind in train_stages(c):
     try:
       check_sizes(training_config(c, kind, ""))
     except ValueError as e:
@@ -386,7 +393,8 @@ def run(workdir, name="quick", overrides=(), time_budget=0.0, evaluate_paused=Fa
   os.makedirs(workdir, exist_ok=True)
   deadline = t_start + time_budget - c.eval_reserve_s if time_budget > 0 else None
   stages, seconds, t_all = {}, {}, time.perf_counter()
-  plan = ["data"] + (["train"] if c.parallel_train else list(TRAIN_STAGES)) + ["eval"]
+  trained = train_stages(c)
+  plan = ["data"] + (["train"] if c.parallel_train else list(trained)) + ["eval"]
   for stage in plan:
     t0 = time.perf_counter()
     print(f"[reproduce] {stage} ...", flush=True)
@@ -402,14 +410,14 @@ def run(workdir, name="quick", overrides=(), time_budget=0.0, evaluate_paused=Fa
     elif stage == "train":
       # the evaluation compiles beside the training when eval.precompile is on
       extra = ("eval_compile",) if c.eval.precompile else ()
-      stages.update(run_stage_processes(workdir, name, overrides, TRAIN_STAGES + extra,
+      stages.update(run_stage_processes(workdir, name, overrides, trained + extra,
                                         optional=extra, deadline=deadline, overwrite=overwrite))
     else:
       stages[stage] = stage_train(c, workdir, stage, deadline, overwrite)
     seconds[stage] = time.perf_counter() - t0
     print(f"[reproduce] {stage} done in {seconds[stage]:.0f} s", flush=True)
-    paused = [k for k in TRAIN_STAGES if k in stages and not stages[k].get("complete", True)]
-    if paused and (stage == "train" or stage == TRAIN_STAGES[-1]) and not evaluate_paused:
+    paused = [k for k in trained if k in stages and not stages[k].get("complete", True)]
+    if paused and (stage == "train" or stage == trained[-1]) and not evaluate_paused:
       steps = ", ".join(f"{k} {stages[k]['steps']}/{stages[k]['num_steps']}" for k in paused)
       print(f"[reproduce] time budget reached: training paused at {steps}; rerun the same "
             "command to continue", flush=True)

@@ -78,3 +78,36 @@ def write_line_chart(path: str, x, series, **kwargs) -> np.ndarray:
   img = line_chart(x, series, **kwargs)
   atomic.write_bytes(path, png_bytes(img))
   return img
+
+
+def grouped_bar_chart(groups: Mapping[str, Sequence[float]], *, height: int = 200, bar: int = 10,
+                      gap: int = 14, margin: int = 16) -> np.ndarray:
+  """uint8[H, W, 3]: one group of bars per entry (values in [0, 1], None drawn as a grey stub),
+  bar i of every group coloured `COLOURS[i]`, groups left to right in order; grey grid lines
+  every 0.25."""
+  sizes = {len(v) for v in groups.values()}
+  if len(sizes) != 1 or not groups:
+    raise ValueError(f"groups have {sorted(sizes)} bars each; expected one common non-zero count")
+  n = sizes.pop()
+  width = 2 * margin + len(groups) * (n * bar + gap) - gap
+  img = np.full((height + 2 * margin, width, 3), 255, np.uint8)
+  py = lambda v: margin + int(round((1.0 - float(np.clip(v, 0.0, 1.0))) * (height - 1)))
+  for k in range(5):
+    img[py(k / 4), :] = (210, 210, 210)
+  for g, values in enumerate(groups.values()):
+    x0 = margin + g * (n * bar + gap)
+    for i, v in enumerate(values):
+      xs = slice(x0 + i * bar, x0 + (i + 1) * bar - 1)
+      if v is None:
+        img[margin + height - 4:margin + height, xs] = (170, 170, 170)
+      else:
+        img[py(v):margin + height, xs] = COLOURS[i % len(COLOURS)]
+  img[margin + height - 1, :] = 0
+  return img
+
+
+def write_grouped_bar_chart(path: str, groups, **kwargs) -> np.ndarray:
+  """Writes `grouped_bar_chart(groups, **kwargs)` to `path` as a PNG (atomic); returns it."""
+  img = grouped_bar_chart(groups, **kwargs)
+  atomic.write_bytes(path, png_bytes(img))
+  return img

@@ -1,0 +1,296 @@
+"""The paper's comparison tables: Table 1 (baselines) and Table 3 (ablations), one command each.
+
+  python -m experiments.tables --table 1 --workdir runs/tables --config gpu --unipi runs/gpu
+  python -m experiments.tables --table 3 --workdir runs/tables --config gpu --unipi runs/gpu
+  python -m experiments.tables --table 1 --workdir /tmp/tables --config quick     # CPU, tiny
+
+`--config.KEY=VALUE` overrides a key of the main-job config for every row. Every row
+trains and evaluates into a workdir of its own (WORKDIR/table<N>/<row>/),
+resumably: rerunning the command continues the rows that are not finished and
+re-uses the finished ones (a row is finished when its results.json was written by
+the same settings). `--rows` picks rows; `--time_budget S` gives each row S
+seconds (training stops at a checkpoint in time to evaluate; rerun to continue).
+
+Table 1, the baselines (experiments/configs/baselines.py, `eval.baselines`):
+trained on the demos of WORKDIR/data (the main job's data stage with the same
+config; `--data DIR` uses another dataset, e.g. the UniPi run's) and evaluated
+by the same harness, on the same fresh scenes (the config's `eval` section: seed,
+episodes, batch) as UniPi. Table 3, UniPi's ablations: main jobs
+(experiments/reproduce.py) of the same config with one change each:
+  no_frame_condition  the video models do not see the observed frame
+  no_consistency      the observed frame at the first frame only, zeros elsewhere
+  no_hierarchy        no temporal super-resolution: the planner makes the dense plan
+The UniPi row of both tables is `--unipi DIR`'s report (a finished main job of the
+same config), or, without it, a main job trained as a row.
+
+Writes WORKDIR/table<N>.md and .json (our rows with +- s.e. beside the paper's) and
+WORKDIR/table<N>.png (one group of bars per row, one bar per cell).
+"""
+import argparse
+import copy
+import json
+import os
+import sys
+import time
+
+from experiments import cli, reproduce
+from experiments.configs import baselines as baseline_configs
+from unipi_jax import atomic
+from unipi_jax.eval import charts, policies
+from unipi_jax.eval import workdir as workdir_lib
+from unipi_jax.training.loop import check_sizes, train_and_evaluate
+
+BASELINES_PY = os.path.join(os.path.dirname(os.path.abspath(__file__)), "configs", "baselines.py")
+CELLS = (("seen", "place"), ("seen", "relation"), ("novel", "place"), ("novel", "relation"))
+
+# Paper Table 1 (mean +- s.e., %): seen place, seen relation, novel place, novel relation.
+PAPER_TABLE1 = {
+    "state_bc": ("State + Transformer BC", (19.4, 3.7), (8.2, 2.0), (11.9, 4.9), (3.7, 2.1)),
+    "image_bc": ("Image + Transformer BC", (9.4, 2.2), (11.9, 1.8), (9.7, 4.5), (7.3, 2.6)),
+    "image_tt": ("Image + TT", (17.4, 2.9), (12.8, 1.8), (13.2, 4.1), (9.1, 2.5)),
+    "diffuser": ("Diffuser", (9.0, 1.2), (11.2, 1.0), (12.5, 2.4), (9.6, 1.7)),
+    "unipi": ("UniPi", (59.1, 2.5), (53.2, 2.0), (60.1, 3.9), (46.1, 3.0)),
+}
+# Paper Table 3 (seen instructions; place, relation; no s.e. given).
+PAPER_TABLE3 = {
+    "no_frame_condition": ("no frame condition", 13.2, 12.4),
+    "no_consistency": ("frame condition, no consistency", 52.4, 34.7),
+    "no_hierarchy": ("frame condition + consistency, no temporal hierarchy", 53.2, 39.4),
+    "unipi": ("UniPi (all three)", 59.1, 53.2),
+}
+ABLATIONS = {
+    "no_frame_condition": ("--config.planner.model.overrides.frame_condition=none",
+                           "--config.tsr.model.overrides.frame_condition=none"),
+    "no_consistency": ("--config.planner.model.overrides.frame_condition=first_only",
+                       "--config.tsr.model.overrides.frame_condition=first_only"),
+    "no_hierarchy": ("--config.eval.use_tsr=False", "--config.planner.video.num_frames=20",
+                     "--config.planner.video.stride=4"),
+    "unipi": (),
+}
+TABLES = {1: tuple(PAPER_TABLE1), 3: tuple(PAPER_TABLE3)}
+ROW_JSON = "row.json"
+
+
+def parse_rows(table, rows):
+  """The rows to run ("" for all), checked against the table's rows."""
+  known = TABLES[table]
+  picked = [r.strip() for r in rows.split(",") if r.strip()] if rows else list(known)
+  bad = [r for r in picked if r not in known]
+  if bad:
+    raise ValueError(f"--rows {','.join(bad)}: not rows of table {table}; expected some of "
+                     f"{list(known)}")
+  return picked
+
+
+def baseline_config(name, main, data_dir):
+  """The training config of baseline `name` for main-job config `main` (a main job of tiny
+  models, e.g. "quick", gets the tiny baselines, trained for as many updates as its IDM
+  (transformers) or its planner (diffusion), on the same batch sizes)."""
+  variant = "tiny" if main.planner.model.name == "tiny" else "gpu"
+  c = cli.parse_config([f"--config={BASELINES_PY}:{name},{variant}"])
+  c.data.dir = data_dir
+  if variant == "tiny":
+    like = main.planner if name == "diffuser" else main.idm
+    c.train.num_steps, c.train.batch_size = like.train.num_steps, like.train.batch_size
+    c.data.holdout = like.data.holdout
+  check_sizes(c)
+  return c
+
+
+def _row_settings(table, row, config_name, main, extra):
+  return {"table": table, "row": row, "config": config_name,
+          "eval": json.loads(main.eval.to_json()), **extra}
+
+
+def _finished(row_dir, settings):
+  path = os.path.join(row_dir, ROW_JSON)
+  if not os.path.exists(path):
+    return None
+  with open(path) as f:
+    done = json.load(f)
+  return done if done.get("settings") == settings else None
+
+
+def _check_row_dir(row_dir, settings):
+  """ValueError when `row_dir` holds a row of other settings (before anything compiles)."""
+  path = os.path.join(row_dir, ROW_JSON)
+  if os.path.exists(path):
+    with open(path) as f:
+      old = json.load(f).get("settings", {})
+    keys = ("table", "row", "config")
+    if any(old.get(k) != settings[k] for k in keys):
+      raise ValueError(f"{row_dir} holds row {old.get('row')!r} of table {old.get('table')} "
+                       f"(config {old.get('config')!r}), not row {settings['row']!r} of table "
+                       f"{settings['table']} (config {settings['config']!r}); use another "
+                       "--workdir")
+
+
+def run_baseline_row(workdir, name, config_name, main, data_dir, time_budget=0.0):
+  """Trains and evaluates baseline `name` in WORKDIR/table1/<name>; returns its row dict."""
+  row_dir = os.path.join(workdir, "table1", name)
+  config = baseline_config(name, main, data_dir)
+  settings = _row_settings(1, name, config_name, main,
+                           {"train": json.loads(config.to_json())})
+  _check_row_dir(row_dir, settings)
+  done = _finished(row_dir, settings)
+  if done:
+    return done
+  t0 = time.time()
+  deadline = t0 + time_budget - main.eval_reserve_s if time_budget > 0 else None
+  policy_dir = os.path.join(row_dir, workdir_lib.POLICY)
+  state = train_and_evaluate(config, policy_dir, deadline=deadline)
+  steps = int(state.step)
+  if steps < int(config.train.num_steps):
+    print(f"[tables] {name}: paused at {steps}/{config.train.num_steps} updates (time budget); "
+          "rerun to continue", flush=True)
+    return None
+  options, args = reproduce.eval_setup(main)
+  args["policy"] = "baseline"
+  results = policies.evaluate_workdir(
+      row_dir, options, max_videos=main.eval.videos, dirs={workdir_lib.DATA: data_dir},
+      out_dir=os.path.join(row_dir, "eval_baseline"), **args)
+  row = {"settings": settings, "table": results["table"], "updates": steps,
+         "seconds": time.time() - t0, "results": os.path.join(row_dir, "eval_baseline")}
+  atomic.write_json(os.path.join(row_dir, ROW_JSON), row, allow_nan=False)
+  return row
+
+
+def run_main_job_row(workdir, table, name, config_name, time_budget=0.0, unipi=None,
+                     overrides=()):
+  """A main-job row (an ablation, or UniPi): `unipi`'s finished report when given for the
+  UniPi row, else a main job with the row's overrides in WORKDIR/table<N>/<name>."""
+  if name == "unipi" and unipi:
+    path = os.path.join(unipi, reproduce.REPORT_JSON)
+    if not os.path.exists(path):
+      raise FileNotFoundError(f"--unipi {unipi}: no {reproduce.REPORT_JSON} (run the main job "
+                              "there first)")
+    with open(path) as f:
+      report = json.load(f)
+    if report.get("config_name") not in (config_name, f"{config_name}_long"):
+      raise ValueError(f"--unipi {unipi} holds a main job of config "
+                       f"{report.get('config_name')!r}, not {config_name!r}")
+    return {"table": report["results"]["table"], "source": path}
+  row_dir = os.path.join(workdir, f"table{table}", name)
+  overrides = tuple(overrides) + ABLATIONS[name]
+  main = reproduce.load_config(config_name, overrides)
+  settings = _row_settings(table, name, config_name, main, {"overrides": list(overrides)})
+  _check_row_dir(row_dir, settings)
+  done = _finished(row_dir, settings)
+  if done:
+    return done
+  t0 = time.time()
+  report = reproduce.run(row_dir, config_name, overrides, time_budget=time_budget)
+  if report is None:
+    return None
+  with open(os.path.join(row_dir, reproduce.REPORT_JSON)) as f:
+    table_of_row = json.load(f)["results"]["table"]
+  row = {"settings": settings, "table": table_of_row, "seconds": time.time() - t0}
+  atomic.write_json(os.path.join(row_dir, ROW_JSON), row, allow_nan=False)
+  return row
+
+
+def _cell(table, split, kind):
+  cell = (table or {}).get(split, {}).get(kind) or {}
+  return cell if cell.get("mean") is not None else None
+
+
+def _fmt(cell):
+  return f"{cell['mean']:.1f} +- {cell['stderr']:.1f} (n={cell['episodes']})" if cell else "-"
+
+
+def table_markdown(table, rows):
+  """Markdown of our rows ({name: row or None}) beside the paper's."""
+  if table == 1:
+    head = "| model | " + " | ".join(f"{k.capitalize()} {s}" for s, k in CELLS) + " |"
+    lines = [head, "|---" * (len(CELLS) + 1) + "|"]
+    for name, row in rows.items():
+      label, *paper = PAPER_TABLE1[name]
+      lines.append(f"| {label}, paper | " + " | ".join(f"{m:.1f} +- {e:.1f}" for m, e in paper)
+                   + " |")
+      ours = [_cell(row and row["table"], s, k) for s, k in CELLS]
+      lines.append(f"| {label}, ours | " + " | ".join(_fmt(c) for c in ours) + " |")
+    return "\n".join(lines)
+  lines = ["| row | Place seen, paper | Place seen, ours | Relation seen, paper | "
+           "Relation seen, ours |", "|---|---|---|---|---|"]
+  for name, row in rows.items():
+    label, place, rel = PAPER_TABLE3[name]
+    t = row and row["table"]
+    lines.append(f"| {label} | {place:.1f} | {_fmt(_cell(t, 'seen', 'place'))} | {rel:.1f} | "
+                 f"{_fmt(_cell(t, 'seen', 'relation'))} |")
+  return "\n".join(lines)
+
+
+def write_table(workdir, table, rows):
+  """WORKDIR/table<N>.md, .json and .png from the rows ({name: row dict or None})."""
+  md = table_markdown(table, rows)
+  cells = CELLS if table == 1 else CELLS[:2]
+  groups = {name: [(_cell(row["table"], s, k)["mean"] / 100 if row and _cell(row["table"], s, k)
+                    else None) for s, k in cells] for name, row in rows.items()}
+  png = f"table{table}.png"
+  charts.write_grouped_bar_chart(os.path.join(workdir, png), groups)
+  colours = ("blue", "orange", "green", "red")
+  legend = ", ".join(f"{k} {s} ({c})" for (s, k), c in zip(cells, colours))
+  text = (f"# Table {table}: task completion (%, mean +- s.e.)\n\n{md}\n\n"
+          f"![one group of bars per row, in table order]({png})\n\nBars: {legend}; a grey stub "
+          "is a row not run yet.\n")
+  atomic.write_bytes(os.path.join(workdir, f"table{table}.md"), text.encode())
+  atomic.write_json(os.path.join(workdir, f"table{table}.json"),
+                    {name: row for name, row in rows.items()}, allow_nan=False)
+  return os.path.join(workdir, f"table{table}.md")
+
+
+def run(workdir, table, config_name="quick", rows="", unipi=None, data=None, time_budget=0.0,
+        overrides=()):
+  """Runs the missing rows of `table` into `workdir`; returns the table's markdown path.
+
+  `overrides` (`--config.KEY=VALUE` of the main-job config) apply to every row."""
+  if table not in TABLES:
+    raise ValueError(f"--table {table}; expected one of {sorted(TABLES)}")
+  if time_budget < 0:
+    raise ValueError(f"--time_budget={time_budget}; expected seconds >= 0")
+  picked = parse_rows(table, rows)
+  main = reproduce.load_config(config_name, overrides)
+  if unipi and not os.path.isdir(unipi):
+    raise ValueError(f"--unipi {unipi!r} is not a directory")
+  if table == 1:
+    for name in picked:
+      if name != "unipi":
+        baseline_config(name, main, "")   # bad sizes fail here, before any data or compile
+  os.makedirs(workdir, exist_ok=True)
+  data_dir = data or os.path.join(workdir, workdir_lib.DATA)
+  if table == 1 and not data and any(n != "unipi" for n in picked):
+    reproduce.stage_data(main, workdir)   # resumes / finds the dataset complete
+  out = {}
+  for name in picked:
+    print(f"[tables] table {table}, row {name} ...", flush=True)
+    if table == 1 and name != "unipi":
+      out[name] = run_baseline_row(workdir, name, config_name, main, data_dir, time_budget)
+    else:
+      out[name] = run_main_job_row(workdir, table, name, config_name, time_budget, unipi,
+                                   overrides)
+  path = write_table(workdir, table, out)
+  with open(path) as f:
+    print(f.read())
+  return path
+
+
+def main(argv=None):
+  p = argparse.ArgumentParser(prog="python -m experiments.tables", description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+  p.add_argument("--table", type=int, required=True, choices=sorted(TABLES))
+  p.add_argument("--workdir", required=True)
+  p.add_argument("--config", default="quick", help="the main-job config the rows follow")
+  p.add_argument("--rows", default="", help="comma-separated rows (default: all)")
+  p.add_argument("--unipi", default=None, help="a finished main job of the same config (UniPi row)")
+  p.add_argument("--data", default=None, help="the baselines' dataset (default: WORKDIR/data)")
+  p.add_argument("--time_budget", type=float, default=0.0, metavar="SECONDS",
+                 help="per row: stop training in time to evaluate; rerun to continue")
+  a, rest = p.parse_known_args(sys.argv[1:] if argv is None else argv)
+  bad = [r for r in rest if not r.startswith("--config.")]
+  if bad:
+    p.error(f"unrecognized arguments: {' '.join(bad)}")
+  return run(a.workdir, a.table, a.config, a.rows, a.unipi, a.data, a.time_budget, rest)
+
+
+if __name__ == "__main__":
+  cli.run_main(main, prog="experiments.tables")

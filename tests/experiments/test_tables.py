@@ -1,0 +1,102 @@
+"""Tables 1 and 3 end to end on a tiny config: every baseline trains (its loss falls) and runs
+through the harness, a row resumes, the no-hierarchy ablation trains no TSR, errors are clear."""
+import json
+import os
+
+import pytest
+
+from experiments import tables
+from experiments.configs import baselines as baseline_configs
+
+# the tiny main job of tests/experiments/test_reproduce.py (shared compilations), with
+# 30 updates for the transformers (the IDM's count) and 10 for the diffuser (the planner's)
+TINY = ["--config." + s for s in (
+    "resolution=24x32", "env_config.num_blocks=3", "env_config.num_bowls=2",
+    "data.episodes=8", "data.batch=4",
+    "planner.train.num_steps=10", "tsr.train.num_steps=2", "idm.train.num_steps=30",
+    "idm.train.batch_size=16", "planner.data.holdout=2", "idm.data.holdout=2",
+    "eval.episodes=2", "eval.batch=2", "eval.num_steps=2",
+    "eval.tsr_num_steps=2", "eval.videos=1")]
+ROWS = "state_bc,image_bc,image_tt,diffuser"
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+  wd = str(tmp_path_factory.mktemp("tables"))
+  tables.run(wd, 1, "quick", rows=ROWS, overrides=TINY)
+  return wd
+
+
+def _losses(run_dir):
+  with open(os.path.join(run_dir, "metrics.jsonl")) as f:
+    rows = [json.loads(line) for line in f]
+  return [r["loss"] for r in rows if "loss" in r]
+
+
+@pytest.mark.slow
+def test_every_baseline_trains_and_runs_through_the_harness(workdir):
+  with open(os.path.join(workdir, "table1.json")) as f:
+    rows = json.load(f)
+  assert list(rows) == ROWS.split(",")
+  for name, row in rows.items():
+    want = 10 if name == "diffuser" else 30
+    assert row["updates"] == want
+    cells = [row["table"][s][k]["episodes"] for s in ("seen", "novel") for k in ("place", "relation")]
+    assert cells == [1, 1, 1, 1]                  # 2 scenes per split, one of each kind
+    losses = _losses(os.path.join(workdir, "table1", name, "policy"))
+    assert all(l == l for l in losses)          # finite (NaN != NaN)
+    if name != "diffuser":   # a diffusion loss over 10 updates is too noisy to order; its
+      assert losses[-1] < 0.9 * losses[0], (name, losses)  # fall: tests/training/test_baselines
+    res = json.load(open(os.path.join(row["results"], "results.json")))
+    assert res["settings"]["baseline"] == name and res["settings"]["policy"] == "baseline"
+  assert rows["image_tt"]["settings"]["train"]["bc"]["horizon"] == 8
+  md = open(os.path.join(workdir, "table1.md")).read()
+  assert "| Image + TT, paper | 17.4 +- 2.9 |" in md and "| Diffuser, ours |" in md
+  assert os.path.getsize(os.path.join(workdir, "table1.png")) > 0
+
+
+@pytest.mark.slow
+def test_rows_resume_and_mismatched_rows_are_refused(workdir, capsys):
+  row_json = os.path.join(workdir, "table1", "state_bc", tables.ROW_JSON)
+  before = open(row_json).read()
+  os.remove(os.path.join(workdir, "table1", "image_bc", tables.ROW_JSON))
+  tables.run(workdir, 1, "quick", rows="state_bc,image_bc", overrides=TINY)
+  assert open(row_json).read() == before     # finished: reused as it was
+  again = json.load(open(os.path.join(workdir, "table1", "image_bc", tables.ROW_JSON)))
+  assert again["updates"] == 30              # trained already: only evaluated again
+  other = os.path.join(workdir, "table1", "image_tt")
+  with open(os.path.join(other, tables.ROW_JSON)) as f:
+    row = json.load(f)
+  row["settings"]["row"] = "state_bc"
+  with open(os.path.join(other, tables.ROW_JSON), "w") as f:
+    json.dump(row, f)
+  with pytest.raises(ValueError, match="holds row 'state_bc' of table 1"):
+    tables.run(workdir, 1, "quick", rows="image_tt", overrides=TINY)
+
+
+@pytest.mark.slow
+def test_no_hierarchy_ablation_trains_no_tsr(tmp_path):
+  wd = str(tmp_path)
+  tables.run(wd, 3, "quick", rows="no_hierarchy", overrides=TINY + ["--config.planner.train.num_steps=2"])
+  row_dir = os.path.join(wd, "table3", "no_hierarchy")
+  assert not os.path.exists(os.path.join(row_dir, "tsr"))
+  report = json.load(open(os.path.join(row_dir, "report.json")))
+  assert "tsr" not in report["stages"] and report["config"]["planner"]["video"]["num_frames"] == 20
+  res = json.load(open(os.path.join(row_dir, "eval_unipi", "results.json")))
+  assert res["settings"]["tsr_sampling"] == "none" and res["settings"]["horizon"] == 20
+  md = open(os.path.join(wd, "table3.md")).read()
+  assert "| frame condition + consistency, no temporal hierarchy | 53.2 |" in md
+
+
+def test_unknown_rows_and_baselines_are_errors(tmp_path):
+  with pytest.raises(ValueError, match="--rows gail: not rows of table 1"):
+    tables.run(str(tmp_path), 1, "quick", rows="gail")
+  with pytest.raises(ValueError, match="--table 2"):
+    tables.run(str(tmp_path), 2, "quick")
+  with pytest.raises(ValueError, match="baseline 'gail'"):
+    baseline_configs.get_config("gail,tiny")
+  with pytest.raises(ValueError, match="variant 'huge'"):
+    baseline_configs.get_config("image_bc,huge")
+  with pytest.raises(FileNotFoundError, match="no report.json"):
+    tables.run_main_job_row(str(tmp_path), 1, "unipi", "quick", unipi=str(tmp_path))
+  assert not os.listdir(tmp_path)
