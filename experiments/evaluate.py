@@ -54,7 +54,7 @@ def parse_args(argv):
   p.add_argument("--action_mode", default="interpolate", choices=("interpolate", "hold"))
   p.add_argument("--num_actions", type=int, default=0, help="plan actions per episode (0: cover it)")
   p.add_argument("--videos", type=int, default=4, help="plan/rollout GIFs per split")
-  for k in ("data", "planner", "tsr", "idm"):
+  for k in ("data", "planner", "tsr", "idm", "policy"):
     p.add_argument(f"--{k}_dir", default=None, help=f"override DIR/{k}")
   return p.parse_args(argv)
 
@@ -123,7 +123,7 @@ def main(argv=None):
   a = apply_defaults(parse_args(sys.argv[1:] if argv is None else argv))
   splits = check_args(a)
   e = eval_section(a)
-  dirs = {k: getattr(a, f"{k}_dir") for k in ("data", "planner", "tsr", "idm")
+  dirs = {k: getattr(a, f"{k}_dir") for k in ("data", "planner", "tsr", "idm", "policy")
           if getattr(a, f"{k}_dir")}
   results = policies.evaluate_workdir(
       a.workdir, policies.options_from_config(e), policy=a.policy, episodes=e.episodes,

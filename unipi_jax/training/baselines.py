@@ -111,25 +111,37 @@ def action_targets(config, demo):
   return space.normalise(space.labels(demo))
 
 
-def bc_loss(params, batch, rng, *, model, config):
-  """MSE on the normalised position + weighted suction cross-entropy over the horizon
-  (the inverse dynamics' loss, `training.steps.idm_loss`), with the text dropped at
-  rate `diffusion.cond_drop` = 0 by default."""
-  space = actions_lib.space_of_config(config)
-  obs, cond = bc_inputs(config, batch)
-  pred = model.apply({"params": params}, obs, cond, train=True,
-                     rngs={"dropout": rng}).astype(jnp.float32)
-  demo = batch["action"].astype(jnp.float32)
-  target = action_targets(config, demo)
+def action_loss(pred, demo, space, suction_weight):
+  """(loss, aux) of network outputs float[..., dim] against demo actions float[..., 7]: the
+  inverse dynamics' loss, shared by it and the transformer baselines.
+
+  "joints_raw": MSE on the raw 7-D action (A.2); "joints" / "tip": MSE on the
+  normalised target plus `suction_weight` x sigmoid cross-entropy of the suction
+  logit. Aux: "action_mae" (outputs against targets, over the regressed channels),
+  "tip_err_cm" (tool-tip error by forward kinematics), "suction_acc" (and, with a
+  logit, "pos_mse", "suction_bce").
+  """
+  target = space.normalise(space.labels(demo))
   decoded = space.decode(pred)
-  aux = {"tip_err_cm": jnp.mean(actions_lib.tip_error_cm(decoded, demo, space)),
+  regressed = slice(None, -1) if space.suction_logit else slice(None)
+  aux = {"action_mae": jnp.mean(jnp.abs(pred[..., regressed] - target[..., regressed])),
+         "tip_err_cm": jnp.mean(actions_lib.tip_error_cm(decoded, demo, space)),
          "suction_acc": jnp.mean(actions_lib.suction_correct(decoded, demo).astype(jnp.float32))}
   if not space.suction_logit:
     return jnp.mean(jnp.square(pred - target)), aux
   pos = jnp.mean(jnp.square(pred[..., :-1] - target[..., :-1]))
   bce = jnp.mean(optax.sigmoid_binary_cross_entropy(pred[..., -1], target[..., -1]))
   aux.update(pos_mse=pos, suction_bce=bce)
-  return pos + float(config.idm.suction_weight) * bce, aux
+  return pos + float(suction_weight) * bce, aux
+
+
+def bc_loss(params, batch, rng, *, model, config):
+  """The inverse dynamics' loss (`action_loss`) over the predicted horizon."""
+  obs, cond = bc_inputs(config, batch)
+  pred = model.apply({"params": params}, obs, cond, train=True,
+                     rngs={"dropout": rng}).astype(jnp.float32)
+  return action_loss(pred, batch["action"].astype(jnp.float32),
+                     actions_lib.space_of_config(config), config.idm.suction_weight)
 
 
 def action_video(targets, height, width):

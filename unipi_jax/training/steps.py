@@ -98,19 +98,8 @@ def idm_loss(params, batch, rng, *, model, config, augment=True):
   if augment and aug.active:
     frames = augment_lib.augment_pairs(frames, r_aug, aug)
   pred = model.apply({"params": params}, frames, rngs={"dropout": r_model}).astype(jnp.float32)
-  demo = batch["action"].astype(jnp.float32)
-  target = space.normalise(space.labels(demo))
-  decoded = space.decode(pred)
-  regressed = slice(None, -1) if space.suction_logit else slice(None)
-  aux = {"action_mae": jnp.mean(jnp.abs(pred[..., regressed] - target[..., regressed])),
-         "tip_err_cm": jnp.mean(actions_lib.tip_error_cm(decoded, demo, space)),
-         "suction_acc": jnp.mean(actions_lib.suction_correct(decoded, demo).astype(jnp.float32))}
-  if not space.suction_logit:
-    return jnp.mean(jnp.square(pred - target)), aux
-  pos = jnp.mean(jnp.square(pred[..., :-1] - target[..., :-1]))
-  bce = jnp.mean(optax.sigmoid_binary_cross_entropy(pred[..., -1], target[..., -1]))
-  aux.update(pos_mse=pos, suction_bce=bce)
-  return pos + float(idm_cfg.get("suction_weight", 1.0)) * bce, aux
+  return baselines.action_loss(pred, batch["action"].astype(jnp.float32), space,
+                               idm_cfg.get("suction_weight", 1.0))
 
 
 def loss_fn(config, model):
