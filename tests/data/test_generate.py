@@ -75,3 +75,12 @@ def test_carry_collection_equals_scan_collection():
 def test_a_task_without_instructions_is_rejected_by_name():
   with pytest.raises(ValueError, match=r"--task 'blocks'.*no instructions.*\['paint_place'\]"):
     generate.make_env("blocks", "seen", (24, 32))
+
+
+def test_an_env_without_an_oracle_is_refused_before_any_compile(tmp_path):
+  env = registry.make("blocks", height=24, width=32)
+  with pytest.raises(ValueError, match="Env has no scripted oracle.*'paint_place'"):
+    generate.write_episodes(env, "blocks", "seen", 2, str(tmp_path / "d"), batch_size=2)
+  with pytest.raises(ValueError, match="no scripted oracle"):
+    env.oracle_action(None)
+  assert not os.path.exists(tmp_path / "d")

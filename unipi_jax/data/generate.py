@@ -154,7 +154,7 @@ def write_episodes(env, env_name, split, episodes, out_dir, seed=0, *, batch_siz
                    episodes_per_shard=1024, overwrite=False, progress=True, compress=True,
                    frame_stride=1):
   """``generate`` for an already built env (its compiled batch function is reused)."""
-  length = env.config.episode_length
+  length = getattr(env.config, "episode_length", 0)   # a bare scene has none (nor an oracle)
   env.check_demo_length(length)
   if frame_stride < 1 or length % frame_stride:
     raise ValueError(f"frame_stride={frame_stride} must be >= 1 and divide episode_length={length}")

@@ -293,13 +293,18 @@ class Env:
     """float[7] action of the task's scripted demonstrator for one unbatched state.
 
     Tasks with demonstrations override this (and `check_demo_length`); the bare
-    scene has no oracle.
+    scene ("blocks") has no oracle, and asking it for one is a ValueError.
     """
-    raise NotImplementedError(f"{type(self).__name__} has no scripted oracle")
+    raise ValueError(self._no_oracle())
 
   def check_demo_length(self, length):
-    """ValueError if demos of `length` control steps cannot hold the oracle's schedule."""
-    raise NotImplementedError(f"{type(self).__name__} has no scripted oracle")
+    """ValueError if demos of `length` control steps cannot hold the oracle's schedule (always,
+    for an env without an oracle: demo generation calls this before anything is compiled)."""
+    raise ValueError(self._no_oracle())
+
+  def _no_oracle(self):
+    return (f"{type(self).__name__} has no scripted oracle, so it has no demonstrations; expected "
+            "a task environment that defines oracle_action (e.g. 'paint_place')")
 
   # ---- observation --------------------------------------------------------
 
