@@ -86,18 +86,8 @@ def run_context_policy(fns: ContextFns, state: Any, rng: jax.Array, *, num_actio
 
   x0, q0 = observe(state)
   carry = (state, fns.arm_joints(state), initial_context(x0, context), initial_context(q0, context))
-  rngs = jax.random.split(rng, len(lengths))
-  outs = []
-  n_full = lengths.count(lengths[0]) if len(set(lengths)) > 1 else len(lengths)
-  if n_full:
-    carry, out = jax.lax.scan(lambda c, r: segment(c, r, lengths[0]), carry, rngs[:n_full])
-    outs.append(jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), out))   # [B, n, ...]
-  if n_full < len(lengths):
-    carry, out = segment(carry, rngs[-1], lengths[-1])
-    outs.append(jax.tree.map(lambda x: x[:, None], out))
-  b = x0.shape[0]
-  acts = jnp.concatenate([o[0] for o in outs], axis=1)
-  frames = jnp.concatenate([x0[:, None]] + [o[1].reshape((b, -1) + o[1].shape[3:])
-                                            for o in outs], axis=1)
-  controls = jnp.concatenate([o[2].reshape(b, -1, o[2].shape[-1]) for o in outs], axis=1)
-  return carry[0], {"frames": frames, "plan_actions": acts, "controls": controls}
+  carry, groups = policy_lib.scan_segments(segment, carry, rng, lengths)
+  frames = policy_lib.join_segments(groups, 1, per_action=True)
+  return carry[0], {"frames": jnp.concatenate([x0[:, None], frames], axis=1),
+                    "plan_actions": policy_lib.join_segments(groups, 0),
+                    "controls": policy_lib.join_segments(groups, 2, per_action=True)}

@@ -189,6 +189,33 @@ def segment_lengths(num_actions: int, replan_every: int) -> list[int]:
   return lengths
 
 
+def scan_segments(segment: Callable, carry: Any, rng: jax.Array, lengths: list[int]):
+  """Runs `segment(carry, rng, k) -> (carry, out)` for every k of `lengths` (`segment_lengths`):
+  the leading equal ones in one `lax.scan`, a shorter last one after it.
+
+  Returns (carry, groups): one `out` pytree per group, leaves [B, segments of the group, ...].
+  """
+  rngs = jax.random.split(rng, len(lengths))
+  groups = []
+  n_full = lengths.count(lengths[0]) if len(set(lengths)) > 1 else len(lengths)
+  if n_full:
+    carry, out = jax.lax.scan(lambda c, r: segment(c, r, lengths[0]), carry, rngs[:n_full])
+    groups.append(jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), out))   # [B, n, ...]
+  if n_full < len(lengths):
+    carry, out = segment(carry, rngs[-1], lengths[-1])
+    groups.append(jax.tree.map(lambda x: x[:, None], out))
+  return carry, groups
+
+
+def join_segments(groups: list, index: int, per_action: bool = False) -> jax.Array:
+  """Field `index` of every group joined on axis 1: [B, segments, ...], or with `per_action`
+  (fields [B, segments, k, ...]) [B, actions, ...]."""
+  parts = [g[index] for g in groups]
+  if per_action:
+    parts = [p.reshape((p.shape[0], -1) + p.shape[3:]) for p in parts]
+  return jnp.concatenate(parts, axis=1)
+
+
 @dataclasses.dataclass(frozen=True)
 class EpisodeFns:
   """Static callables of one batched episode (closures over params and env).
@@ -238,21 +265,9 @@ def run_policy(fns: EpisodeFns, state: Any, rng: jax.Array, *, num_actions: int,
     return (state, prev), (video, acts, frames, controls)
 
   x_first = fns.observe(state)
-  carry = (state, fns.arm_joints(state))
-  rngs = jax.random.split(rng, len(lengths))
-  outs = []
-  n_full = lengths.count(lengths[0]) if len(set(lengths)) > 1 else len(lengths)
-  if n_full:
-    carry, out = jax.lax.scan(lambda c, r: segment(c, r, lengths[0]), carry, rngs[:n_full])
-    outs.append(jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), out))  # [B, n, ...]
-  if n_full < len(lengths):
-    carry, out = segment(carry, rngs[-1], lengths[-1])
-    outs.append(jax.tree.map(lambda x: x[:, None], out))
-  video = jnp.concatenate([o[0] for o in outs], axis=1)
-  acts = jnp.concatenate([o[1] for o in outs], axis=1)
-  b = video.shape[0]
-  frames = jnp.concatenate([x_first[:, None]] + [o[2].reshape((b, -1) + o[2].shape[3:])
-                                                 for o in outs], axis=1)
-  controls = jnp.concatenate([o[3].reshape(b, -1, o[3].shape[-1]) for o in outs], axis=1)
+  carry, groups = scan_segments(segment, (state, fns.arm_joints(state)), rng, lengths)
+  video, acts = join_segments(groups, 0), join_segments(groups, 1)
+  frames = jnp.concatenate([x_first[:, None], join_segments(groups, 2, per_action=True)], axis=1)
+  controls = join_segments(groups, 3, per_action=True)
   return carry[0], {"frames": frames, "plans": video, "plan_actions": acts,
                     "controls": controls}
