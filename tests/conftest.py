@@ -12,8 +12,10 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
+# one persistent compile cache per user (not per checkout), so a fresh clone on a machine that
+# ran the tests before reuses its compilations; UNIPI_JAX_TEST_CACHE moves it
 jax.config.update("jax_compilation_cache_dir", os.environ.get(
-    "UNIPI_JAX_TEST_CACHE", os.path.join(os.path.dirname(__file__), "..", ".jax_cache")))
+    "UNIPI_JAX_TEST_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "unipi_jax", "jax_test_cache")))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
