@@ -47,12 +47,11 @@ def oracle_success(args):
   b = int(str(args.batch).split(",")[-1])
   rows = []
   for split_name in ("seen", "novel"):
-    goals_all = env.split.goals(split_name)
     t = time.perf_counter()
     succ, kinds = [], []
     for start in range(0, args.oracle_success, b):
       idx = np.arange(start, start + b)
-      goals = generate.sample_goals(goals_all, env.config.place_fraction, 1, idx)
+      goals = env.demo_goals(1, idx, split=split_name)
       key = jax.random.key(1 + (split_name == "novel"))
       succ.append(np.asarray(fn(key, jnp.asarray(idx, jnp.int32), jnp.asarray(goals))))
       kinds.append(goals[:, 0])
@@ -78,7 +77,7 @@ def main(args):
   length = env.config.episode_length
   batch_fn = generate.make_batch_fn(env, length, args.collect)
   key = jax.random.key(0)
-  goal_fn = lambda idx: generate.sample_goals(env.goals, env.config.place_fraction, 0, idx)
+  goal_fn = lambda idx: env.demo_goals(0, idx)
   rows = []
   for b in batches:
     compile_s, _ = _time_batch(batch_fn, key, goal_fn, b, reps)

@@ -20,8 +20,8 @@ def test_resolution_parsing():
 
 def test_goal_sampling_is_deterministic_per_episode():
   goals = L.make_split().seen
-  a = generate.sample_goals(goals, 0.5, 3, np.arange(100))
-  b = generate.sample_goals(goals, 0.5, 3, np.arange(50, 100))
+  a = L.sample_demo_goals(goals, 0.5, 3, np.arange(100))
+  b = L.sample_demo_goals(goals, 0.5, 3, np.arange(50, 100))
   np.testing.assert_array_equal(a[50:], b)
   assert 25 < (a[:, 0] == L.PLACE).sum() < 75
   assert {tuple(g) for g in a} <= {tuple(g) for g in goals}
@@ -39,7 +39,7 @@ def test_tiny_dataset_round_trip(tmp_path):
   assert data["frames"].shape == (8, 81, 24, 32, 3) and data["frames"].dtype == np.uint8
   assert data["actions"].dtype == np.float32 and data["instruction"].dtype == np.dtype("<U64")
   np.testing.assert_array_equal(L.parse_many(list(data["instruction"])), data["goal"])
-  novel = {tuple(g) for g in ds.split.novel}
+  novel = {tuple(g) for g in L.load_split(os.path.join(out, "split.json")).novel}
   assert all(tuple(g) in novel for g in data["goal"])
   np.testing.assert_array_equal(data["episode"], np.arange(8))
   mtime = os.path.getmtime(os.path.join(out, "shard-00000.npz"))
@@ -62,7 +62,7 @@ def test_tiny_dataset_round_trip(tmp_path):
 def test_carry_collection_equals_scan_collection():
   env = registry.make("paint_place", split="all", height=12, width=16)
   idx = np.arange(2, dtype=np.int32)
-  goals = generate.sample_goals(env.split.seen, 0.5, 0, idx)
+  goals = L.sample_demo_goals(env.split.seen, 0.5, 0, idx)
   out = {mode: generate.make_batch_fn(env, env.config.episode_length, collect=mode)(
       jax.random.key(3), jnp.asarray(idx), jnp.asarray(goals)) for mode in generate.COLLECT_MODES}
   for key in out["scan"]:

@@ -30,7 +30,7 @@ def _synthetic_shard(index, n):
 def _write(tmp, make=_synthetic_shard, episodes=7, per_shard=3, **kw):
   return writer.write_dataset(str(tmp), make, env="synthetic", split="seen", config={"seed": 1},
                               episodes=episodes, episodes_per_shard=per_shard,
-                              lang_split=language.make_split(), progress=False, **kw)
+                              split_info=language.make_split().to_json(), progress=False, **kw)
 
 
 def test_round_trip(tmp_path):
@@ -47,7 +47,9 @@ def test_round_trip(tmp_path):
   np.testing.assert_array_equal(language.parse_many(list(data["instruction"])), data["goal"])
   episodes = list(ds)
   assert len(episodes) == 7 and episodes[6]["seed"] == 200
-  assert ds.split.seen.shape == language.make_split().seen.shape
+  assert len(ds.split["seen"]) == len(language.make_split().seen)
+  assert language.load_split(os.path.join(tmp_path, "split.json")).seen.shape == (
+      language.make_split().seen.shape)
   assert sorted(os.listdir(tmp_path)) == ["manifest.json", "shard-00000.npz", "shard-00001.npz",
                                           "shard-00002.npz", "split.json"]
 

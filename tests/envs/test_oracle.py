@@ -43,7 +43,7 @@ def episodes():
   out = {}
   for i, name in enumerate(("seen", "novel")):
     idx = np.arange(BATCH, dtype=np.int32)
-    goals = generate.sample_goals(env.split.goals(name), 0.5, 11 + i, idx)
+    goals = env.demo_goals(11 + i, idx, split=name)
     out[name] = (goals, jax.device_get(fn(jax.random.key(5 + i), jnp.asarray(idx), jnp.asarray(goals))))
   return env, out
 

@@ -26,7 +26,7 @@ def _dataset(path):
           "instruction": np.array(["put a red block in the box"] * num)}
   writer.write_dataset(str(path), lambda i, n: {k: v[:n] for k, v in data.items()}, env="test",
                        split="train", config={}, episodes=num, episodes_per_shard=num,
-                       lang_split=language.make_split(), progress=False)
+                       split_info=language.make_split().to_json(), progress=False)
 
 
 @pytest.mark.slow

@@ -252,7 +252,7 @@ def test_planner_probe_with_a_frozen_stand_in(env):
   agent = rollout.UniPiAgent(planner=models, idm_apply=None, coarse=SampleConfig(0.0, "ddim", 1),
                              tsr=SampleConfig(0.0, "ddim", 1), execution=ExecutionConfig())
   b = 4
-  goals = rollout.sample_goals(env.split.goals("seen"), b, seed=3)
+  goals = rollout.draw_goals(env, "seen", b, seed=3)
   text = {"text_ids": jnp.ones((b, 3), jnp.int32), "text_mask": jnp.ones((b, 3), bool)}
   fn = jax.jit(lambda goal, keys: ladder.planner_probe(
       env, agent, {"coarse": {}}, goal, keys, text, text,
@@ -269,7 +269,7 @@ def test_planner_probe_with_a_frozen_stand_in(env):
 
 def test_every_evaluation_writes_the_failure_breakdown(tmp_path):
   """harness.evaluate with a fake policy whose episodes stop at known stages."""
-  from unipi_jax.envs.tasks.paint_place import language
+  from unipi_jax.envs import registry
   from unipi_jax.eval import rollout
   stages = ("grasped", "painted", "regrasped", "placed", "success")
 
@@ -282,7 +282,8 @@ def test_every_evaluation_writes_the_failure_breakdown(tmp_path):
                            plans=np.zeros((b, 0, 0, 2, 2, 3), np.uint8),
                            controls=np.zeros((b, 4, 7), np.float32), progress=progress)
 
-  res = harness.evaluate(fake, language.make_split(0), str(tmp_path), episodes=12, batch_size=6,
+  env = registry.make("paint_place", height=24, width=32, num_blocks=3, num_bowls=2)
+  res = harness.evaluate(fake, env, str(tmp_path), episodes=12, batch_size=6,
                         splits=("seen",), max_videos=0, bootstrap=0, stages=stages)
   got = {k: v["mean"] for k, v in res["progress"]["seen"].items()}
   # 12 episodes reach 0..5, 0..5 stages: stage k is reached by those with i % 6 > k

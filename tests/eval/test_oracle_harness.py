@@ -21,7 +21,7 @@ def env():
 
 @pytest.fixture(scope="module")
 def demos(env):
-  goals = rollout.sample_goals(env.split.goals("seen"), B, seed=1)
+  goals = rollout.draw_goals(env, "seen", B, seed=1)
   idx = np.arange(B, dtype=np.int32)
   fn = generate.make_batch_fn(env, env.config.episode_length)
   return goals, jax.device_get(fn(jax.random.key(SEED), idx, goals))
@@ -76,10 +76,12 @@ def test_idm_on_oracle_video_with_the_demo_labels_reproduces_the_demo(env, demos
 
 def test_sample_goals_stratified_and_seeded():
   split = language.make_split(0)
-  g = rollout.sample_goals(split.goals("novel"), 9, seed=5, place_fraction=1 / 3)
+  kinds = split.goals("novel")[:, 0]
+  g = rollout.sample_goals(split.goals("novel"), 9, 5, kinds, fractions=(1 / 3, 2 / 3))
   assert (g[:, 0] == language.PLACE).sum() == 3 and (g[:, 0] == language.RELATION).sum() == 6
   novel = {tuple(x) for x in split.goals("novel")}
   assert all(tuple(x) in novel for x in g)
-  np.testing.assert_array_equal(g, rollout.sample_goals(split.goals("novel"), 9, 5, 1 / 3))
+  np.testing.assert_array_equal(g, rollout.sample_goals(split.goals("novel"), 9, 5, kinds,
+                                                        (1 / 3, 2 / 3)))
   with pytest.raises(ValueError, match="goals has shape"):
-    rollout.sample_goals(np.zeros((0, 4)), 3, 0)
+    rollout.sample_goals(np.zeros((0, 4)), 3, 0, np.zeros(0))

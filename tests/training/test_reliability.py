@@ -22,7 +22,7 @@ def _dataset(path, helpers, seed=0, num=6):
   data = helpers.episodes(num=num, length=4, seed=seed)
   writer.write_dataset(str(path), lambda i, n: {k: v[:n] for k, v in data.items()}, env="test",
                        split="train", config={"seed": seed}, episodes=num, episodes_per_shard=num,
-                       lang_split=language.make_split(), progress=False, overwrite=True)
+                       split_info=language.make_split().to_json(), progress=False, overwrite=True)
 
 
 def _idm(helpers, data_dir, steps, **train):

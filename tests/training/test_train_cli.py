@@ -34,7 +34,7 @@ def _write_dataset(path, helpers):
   data = helpers.episodes(num=6, length=4)
   writer.write_dataset(str(path), lambda i, n: {k: v[:n] for k, v in data.items()}, env="test",
                        split="train", config={}, episodes=6, episodes_per_shard=6,
-                       lang_split=language.make_split(), progress=False)
+                       split_info=language.make_split().to_json(), progress=False)
 
 
 @pytest.mark.slow

@@ -6,7 +6,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from unipi_jax.data import store
-from unipi_jax.envs.tasks.paint_place import language
 
 
 class DemoDataset:
@@ -15,9 +14,12 @@ class DemoDataset:
   Attributes:
     directory: the dataset directory.
     manifest: the parsed manifest.json.
-    split: the language ``Split`` stored beside the data (split.json).
+    split: the instruction split stored beside the data (split.json, as JSON: the env's
+      `split_info()`; for a mixed dataset {"tasks": {task: split_info}}).
     episodes: number of episodes.
     specs: per-episode {name: {"shape", "dtype"}} of every stored array.
+    tasks: the task names of a mixed dataset (`data.mixed`), in generation order; for a
+      single-task dataset the one env name.
   """
 
   def __init__(self, directory, manifest, split):
@@ -26,6 +28,7 @@ class DemoDataset:
     self.split = split
     self.episodes = manifest["episodes"]
     self.specs = manifest["arrays"]
+    self.tasks = list(manifest.get("tasks") or [manifest.get("env")])
 
   @classmethod
   def open(cls, directory, verify=True):
@@ -44,7 +47,11 @@ class DemoDataset:
     split_path = os.path.join(directory, store.SPLIT)
     if not os.path.exists(split_path):
       raise store.CorruptDatasetError(f"{directory} has no {store.SPLIT}")
-    return cls(directory, m, language.load_split(split_path))
+    try:
+      split = store.read_json(split_path)
+    except ValueError as e:
+      raise store.CorruptDatasetError(f"{split_path} is not valid JSON: {e}") from e
+    return cls(directory, m, split)
 
   def __len__(self):
     return self.episodes

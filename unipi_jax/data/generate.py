@@ -13,21 +13,22 @@ import numpy as np
 
 from unipi_jax.data import writer
 from unipi_jax.envs import registry
-from unipi_jax.envs.tasks.paint_place import language
 
 
 COLLECT_MODES = ("scan", "carry")
+MAX_INSTRUCTION = 96   # characters: the task interface's bound on `env.instruction`
+TASK_WIDTH = 64        # characters of the "task" array of a mixed dataset's episodes
 
 
 def episode(env, rng, goal, length, collect="scan"):
-  """One oracle episode for ``goal`` int32[4] as arrays (pure; vmap for batches).
+  """One oracle episode for ``goal`` int32[G] as arrays (pure; vmap for batches).
 
   ``collect`` picks how per-step outputs are gathered: "scan" stacks them as the
   scan's outputs; "carry" writes them into buffers carried through the loop at a
   carried step counter (same values; a different XLA program, see BUILD.md).
 
   Returns dict: frames uint8[T+1, H, W, 3], actions float32[T, 7], qpos float32[T+1, 6]
-  (arm joints), goal int32[4], success bool[].
+  (arm joints), goal int32[G], success bool[].
   """
   if collect not in COLLECT_MODES:
     raise ValueError(f"collect={collect!r}; expected one of {COLLECT_MODES}")
@@ -62,7 +63,7 @@ def episode(env, rng, goal, length, collect="scan"):
 
 @functools.lru_cache(maxsize=8)
 def make_batch_fn(env, length, collect="scan"):
-  """``fn(seed_key, indices int32[B], goals int32[B, 4]) -> dict`` = jit(vmap(episode)).
+  """``fn(seed_key, indices int32[B], goals int32[B, G]) -> dict`` = jit(vmap(episode)).
 
   Episode ``i`` runs from ``fold_in(seed_key, i)``. Cached per (env, length, collect),
   so that writing several datasets from one env compiles once.
@@ -73,18 +74,27 @@ def make_batch_fn(env, length, collect="scan"):
   return jax.jit(batch)
 
 
-def sample_goals(goals, place_fraction, seed, indices):
-  """Goals of episodes ``indices``: Place with prob ``place_fraction``, uniform within a kind.
+def demo_goal_fn(env, seed, split=None):
+  """Host ``indices -> int32[B, G]``: the env's demo goals (`env.demo_goals`); a ``split``
+  other than ``env.config.split`` is passed on (paint_place draws from any of its splits)."""
+  if split is None or split == env.config.split:
+    return lambda idx: env.demo_goals(seed, idx)
+  return lambda idx: env.demo_goals(seed, idx, split=split)
 
-  Deterministic per (seed, episode index), independent of batching.
-  """
-  place, rel = language.by_kind(goals)
-  out = np.empty((len(indices), language.GOAL_SIZE), np.int32)
-  for j, i in enumerate(indices):
-    rng = np.random.default_rng([seed, int(i), 1])
-    pool = place if len(rel) == 0 or (len(place) and rng.random() < place_fraction) else rel
-    out[j] = pool[rng.integers(len(pool))]
-  return out
+
+def instruction_width(envs):
+  """The '<U' width of instruction strings for datasets of ``envs``: 64 while every instruction
+  of their goal tables fits (paint_place's datasets keep their '<U64'), else 96. ValueError
+  naming an instruction of ``MAX_INSTRUCTION`` characters or more."""
+  longest = 0
+  for env in envs:
+    for g in env.goal_table():
+      text = env.instruction(g)
+      if len(text) >= MAX_INSTRUCTION:
+        raise ValueError(f"{type(env).__name__}: instruction {text!r} has {len(text)} characters; "
+                         f"expected fewer than {MAX_INSTRUCTION}")
+      longest = max(longest, len(text))
+  return 64 if longest <= 64 else MAX_INSTRUCTION
 
 
 def parse_resolution(text):
@@ -99,18 +109,22 @@ def parse_resolution(text):
 
 
 def check_demo_env(env_name):
-  """ValueError unless environment `env_name` has instructions (a seen/novel split) for demos."""
-  if not hasattr(registry.make_config(env_name), "split"):
-    ok = [n for n in registry.names() if hasattr(registry.make_config(n), "split")]
+  """ValueError unless environment `env_name` has demonstrations (an oracle and demo goals)."""
+  if not registry.env_class(env_name).has_demos():
+    ok = [n for n in registry.names() if registry.env_class(n).has_demos()]
     raise ValueError(f"--task {env_name!r}: this environment has no instructions (no seen/novel "
                      f"split) and no oracle, so no demonstrations can be generated from it; "
                      f"tasks with demonstrations: {ok}")
 
 
 def make_env(env_name, split, resolution, **overrides):
+  """Environment `env_name` at `resolution` ('48x64' or (h, w)); `split` None keeps its
+  config's default split."""
   check_demo_env(env_name)
   h, w = parse_resolution(resolution) if isinstance(resolution, str) else resolution
-  return registry.make(env_name, split=split, height=h, width=w, **overrides)
+  if split is not None:
+    overrides["split"] = split
+  return registry.make(env_name, height=h, width=w, **overrides)
 
 
 def host_batch(batch_fn, key, goal_fn, start, count, batch_size):
@@ -124,15 +138,20 @@ def host_batch(batch_fn, key, goal_fn, start, count, batch_size):
   return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
-def to_shard(arrays, seed, start, frame_stride=1):
-  """Adds instruction text, seed and episode index; keeps every ``frame_stride``-th frame/qpos."""
+def to_shard(arrays, seed, start, frame_stride=1, *, instruction, width=64, task=None):
+  """Adds instruction text (``instruction(goal) -> str``, stored as '<U{width}'), seed and
+  episode index, and with ``task`` the task name of every episode; keeps every
+  ``frame_stride``-th frame/qpos."""
   n = arrays["goal"].shape[0]
   arrays = dict(arrays, frames=arrays["frames"][:, ::frame_stride],
                 qpos=arrays["qpos"][:, ::frame_stride])
-  text = [language.instruction_text(g) for g in arrays["goal"]]
-  return dict(arrays, instruction=np.array(text, f"<U{language.MAX_LEN}"),
-              seed=np.full(n, seed, np.int64), episode=np.arange(start, start + n, dtype=np.int64),
-              goal=arrays["goal"].astype(np.int32), success=arrays["success"].astype(bool))
+  text = [instruction(g) for g in arrays["goal"]]
+  out = dict(arrays, instruction=np.array(text, f"<U{width}"),
+             seed=np.full(n, seed, np.int64), episode=np.arange(start, start + n, dtype=np.int64),
+             goal=arrays["goal"].astype(np.int32), success=arrays["success"].astype(bool))
+  if task is not None:
+    out["task"] = np.full(n, task, f"<U{TASK_WIDTH}")
+  return out
 
 
 def generate(env_name, split, episodes, out_dir, resolution=(48, 64), seed=0, *, batch_size=64,
@@ -152,30 +171,41 @@ def generate(env_name, split, episodes, out_dir, resolution=(48, 64), seed=0, *,
 
 def write_episodes(env, env_name, split, episodes, out_dir, seed=0, *, batch_size=64,
                    episodes_per_shard=1024, overwrite=False, progress=True, compress=True,
-                   frame_stride=1):
-  """``generate`` for an already built env (its compiled batch function is reused)."""
+                   frame_stride=1, task=None, width=None):
+  """``generate`` for an already built env (its compiled batch function is reused).
+
+  ``split`` None draws from ``env.config.split``. ``task`` (a mixed dataset's part) stores the
+  task name in every episode; ``width`` fixes the instruction strings' '<U' width (default
+  `instruction_width([env])`).
+  """
   length = getattr(env.config, "episode_length", 0)   # a bare scene has none (nor an oracle)
   env.check_demo_length(length)
   if frame_stride < 1 or length % frame_stride:
     raise ValueError(f"frame_stride={frame_stride} must be >= 1 and divide episode_length={length}")
   if batch_size < 1:
     raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-  goals = env.split.goals(split) if split != "all" else language.all_goals()
+  split = env.config.split if split is None else split
   batch_size = min(batch_size, episodes)
+  goal_fn = demo_goal_fn(env, seed, split)
+  env.check_goals(goal_fn(np.arange(batch_size)))   # a task's bad goals fail before the compile
+  width = instruction_width([env]) if width is None else width
   batch_fn = make_batch_fn(env, length)
   key = jax.random.key(seed)
-  goal_fn = lambda idx: sample_goals(goals, env.config.place_fraction, seed, idx)
   config = {"seed": seed, "env_config": _jsonable(dataclasses.asdict(env.config)),
-            "episode_length": length, "compress": compress, "split_seed": env.split.seed,
-            "frame_stride": frame_stride}
+            "episode_length": length, "compress": compress, "frame_stride": frame_stride}
+  if hasattr(env.config, "split_seed"):
+    config["split_seed"] = env.config.split_seed
+  if task is not None:
+    config["task"] = task
 
   def make_shard(index, n):
     start = index * episodes_per_shard
-    return to_shard(host_batch(batch_fn, key, goal_fn, start, n, batch_size), seed, start, frame_stride)
+    return to_shard(host_batch(batch_fn, key, goal_fn, start, n, batch_size), seed, start,
+                    frame_stride, instruction=env.instruction, width=width, task=task)
 
   return writer.write_dataset(out_dir, make_shard, env=env_name, split=split, config=config,
                               episodes=episodes, episodes_per_shard=episodes_per_shard,
-                              lang_split=env.split, overwrite=overwrite, progress=progress)
+                              split_info=env.split_info(), overwrite=overwrite, progress=progress)
 
 
 def _jsonable(d):

@@ -11,7 +11,6 @@ import tqdm
 
 from unipi_jax import atomic, locks
 from unipi_jax.data import store
-from unipi_jax.envs.tasks.paint_place import language
 
 
 def _same_run(m, env, split, config, episodes, episodes_per_shard):
@@ -37,7 +36,7 @@ def _clean_tmp(directory):
 
 
 def write_dataset(out_dir, make_shard, *, env, split, config, episodes, episodes_per_shard,
-                  lang_split, overwrite=False, progress=True):
+                  split_info, overwrite=False, progress=True):
   """Writes ``episodes`` episodes in shards of ``episodes_per_shard``; resumes a killed run.
 
   Args:
@@ -45,7 +44,7 @@ def write_dataset(out_dir, make_shard, *, env, split, config, episodes, episodes
     make_shard: ``(shard_index, num_episodes) -> dict of numpy arrays`` with a leading episode
       axis; must be deterministic in its arguments so that a resumed run writes the same data.
     env, split, config: recorded in the manifest; a resume requires them unchanged.
-    lang_split: the language ``Split`` written to split.json.
+    split_info: the instruction split as JSON (`env.split_info()`), written to split.json.
     overwrite: start afresh even if ``out_dir`` holds a different or finished run.
   Returns:
     the final manifest dict.
@@ -55,14 +54,14 @@ def write_dataset(out_dir, make_shard, *, env, split, config, episodes, episodes
   with locks.DirLock(out_dir, "dataset being written"):
     return _write_locked(out_dir, make_shard, env=env, split=split, config=config,
                          episodes=episodes, episodes_per_shard=episodes_per_shard,
-                         lang_split=lang_split, overwrite=overwrite, progress=progress)
+                         split_info=split_info, overwrite=overwrite, progress=progress)
 
 
 def _write_locked(out_dir, make_shard, *, env, split, config, episodes, episodes_per_shard,
-                  lang_split, overwrite, progress):
+                  split_info, overwrite, progress):
   _clean_tmp(out_dir)
   manifest = _start_manifest(out_dir, env, split, config, episodes, episodes_per_shard, overwrite)
-  language.save_split(lang_split, os.path.join(out_dir, store.SPLIT))
+  atomic.write_json(os.path.join(out_dir, store.SPLIT), split_info)
   todo = [i for i, e in enumerate(manifest["shards"]) if e is None or not store.shard_is_valid(out_dir, e)]
   sizes = {i: min(episodes_per_shard, episodes - i * episodes_per_shard) for i in todo}
   bar = tqdm.tqdm(total=episodes, initial=episodes - sum(sizes.values()), unit="ep",

@@ -278,6 +278,20 @@ class Env:
     return i, dist[i]
 
   # ---- task hooks -------------------------------------------------------
+  #
+  # The task interface every environment with demonstrations provides (the data
+  # generator, the harness, rollouts, policies and reports use only this):
+  #   GOAL_KINDS, PROGRESS_STAGES      class attributes (names for breakdowns)
+  #   goal_size, goal_table(split), goal_kinds(goals), demo_goals(seed, indices),
+  #   instruction(goal), check_goals(goals)                       host side
+  #   reset(rng, goal=None), success(state), progress(state), oracle_action(state)
+  #                                                                jittable
+  #   check_demo_length(length); config.episode_length, config.split
+  # The defaults below are those of the bare scene: one goal kind, no progress
+  # flags, and a ValueError naming the env wherever demonstrations are needed.
+
+  GOAL_KINDS = ("all",)
+  PROGRESS_STAGES = ()
 
   def task_reset(self, rng, state):
     """Task hook at reset, before forward kinematics: may set block_active, task, rgba."""
@@ -288,6 +302,55 @@ class Env:
     """Task hook after each control step (e.g. painting into geom_rgba)."""
     del prev, action
     return state
+
+  @classmethod
+  def has_demos(cls):
+    """True when the class defines a scripted oracle and demo goals (checked on the class,
+    without building a scene)."""
+    return cls.oracle_action is not Env.oracle_action and cls.demo_goals is not Env.demo_goals
+
+  @property
+  def goal_size(self):
+    """G, the length of this env's int32 goal vector (fixed per env)."""
+    raise ValueError(self._no_oracle())
+
+  def goal_table(self, split=None):
+    """np.int32[K, G]: every goal of instruction split `split` (None: `config.split`); host."""
+    raise ValueError(self._no_oracle())
+
+  def goal_kinds(self, goals):
+    """np.int32[B]: the index into GOAL_KINDS of each goal of int32[B, G]; host. One kind by
+    default."""
+    goals = np.asarray(goals)
+    return np.zeros(goals.shape[0] if goals.ndim > 1 else 1, np.int32)
+
+  def demo_goals(self, seed, indices):
+    """np.int32[B, G]: the goals of demo episodes `indices`, deterministic per (seed, index)
+    and independent of batching; host."""
+    raise ValueError(self._no_oracle())
+
+  def instruction(self, goal):
+    """The instruction text (< 96 characters) of one goal int[G]; host."""
+    raise ValueError(self._no_oracle())
+
+  def check_goals(self, goals):
+    """ValueError unless `goals` is int[G] or int[B, G] (G = goal_size); tasks also check the
+    values. Names the bad row and what was expected; host, before any jit."""
+    goals = np.asarray(goals)
+    g = self.goal_size
+    if goals.ndim not in (1, 2) or goals.shape[-1] != g or not np.issubdtype(goals.dtype,
+                                                                           np.integer):
+      raise ValueError(f"{type(self).__name__}: goals of shape {goals.shape} dtype {goals.dtype}; "
+                       f"expected int32[{g}] or int32[B, {g}]")
+
+  def success(self, state):
+    """bool[]: the task's goal holds in `state` (vmappable)."""
+    raise ValueError(self._no_oracle())
+
+  def progress(self, state):
+    """bool[..., len(PROGRESS_STAGES)] stages reached so far (none for the bare scene)."""
+    lead = state.step.shape
+    return jnp.zeros(lead + (len(self.PROGRESS_STAGES),), bool)
 
   def oracle_action(self, state):
     """float[7] action of the task's scripted demonstrator for one unbatched state.
@@ -301,6 +364,12 @@ class Env:
     """ValueError if demos of `length` control steps cannot hold the oracle's schedule (always,
     for an env without an oracle: demo generation calls this before anything is compiled)."""
     raise ValueError(self._no_oracle())
+
+  def split_info(self):
+    """JSON-ready description of the instruction split (written as a dataset's split.json):
+    the split's name and its instructions by default."""
+    return {"split": self.config.split,
+            "instructions": [self.instruction(g) for g in self.goal_table()]}
 
   def _no_oracle(self):
     return (f"{type(self).__name__} has no scripted oracle, so it has no demonstrations; expected "

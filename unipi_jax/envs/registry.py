@@ -49,3 +49,8 @@ def _lookup(name):
   if name not in _REGISTRY:
     raise ValueError(f"unknown environment {name!r}; expected one of {sorted(_REGISTRY)}")
   return _REGISTRY[name]
+
+
+def env_class(name):
+  """The Env subclass registered under `name` (ValueError naming the registered ones)."""
+  return _lookup(name)

@@ -1,12 +1,14 @@
-"""The batched evaluation harness: any policy's rollouts on seen and novel instructions -> table, JSON, GIFs.
+"""The batched evaluation harness: any policy's rollouts on an env's instruction splits -> table, JSON, GIFs.
 
 `evaluate(...)` draws `episodes` instructions per split (uniformly from the
-split's instruction set, on the host, seeded), runs them in jitted batches
-(`rollout.run_batches`; one compile serves every batch and both splits, since
-only array values change), and writes into `out_dir`:
+split's instruction set `env.goal_table(split)`, stratified by `env.goal_kinds`,
+on the host, seeded), runs them in jitted batches (`rollout.run_batches`; one
+compile serves every batch and every split, since only array values change),
+and writes into `out_dir`:
 
-  results.json   the table (seen/novel x place/relation, mean +- binomial s.e.
-                 and bootstrap s.e.), per-episode outcomes, settings, timings
+  results.json   the table (splits x `env.GOAL_KINDS`, e.g. seen/novel x
+                 place/relation, mean +- binomial s.e. and bootstrap s.e.),
+                 per-episode outcomes, settings, timings
   report.md      the Markdown table and the GIF gallery
   <split>_NN.gif generated plan (left) beside the executed rollout (right)
 
@@ -23,16 +25,15 @@ import jax
 import numpy as np
 
 from unipi_jax import atomic
-from unipi_jax.envs.tasks.paint_place import language
 from unipi_jax.eval import metrics, report, rollout as rollout_lib
 
 RESULTS_FILE, REPORT_FILE = "results.json", "report.md"
 
 
-def run_split(episode_fn: Callable, goals: np.ndarray, *, episodes: int, batch_size: int,
+def run_split(episode_fn: Callable, env, split, *, episodes: int, batch_size: int,
               seed: int, encode: Callable = lambda g: {}):
-  """(Rollout of `episodes` episodes on instructions drawn from `goals`, seconds)."""
-  drawn = rollout_lib.sample_goals(goals, episodes, seed)
+  """(Rollout of `episodes` episodes on instructions of the env's split `split`, seconds)."""
+  drawn = rollout_lib.draw_goals(env, split, episodes, seed)
   t0 = time.perf_counter()
   out = rollout_lib.run_batches(episode_fn, drawn, batch_size, seed, encode,
                                 progress=_print_progress)
@@ -44,17 +45,17 @@ def _print_progress(done, total, seconds):
         flush=True)
 
 
-def _gif_entries(out_dir, split, out, max_videos):
+def _gif_entries(out_dir, split, out, max_videos, instruction):
   if max_videos <= 0:
     return []
   frames = out.frames
   plans = out.plans[:, 0] if out.plans.shape[1] else None  # the oracle makes no plan
-  texts = [language.instruction_text(g) for g in out.goal]
+  texts = [instruction(g) for g in out.goal]
   return report.write_plan_gifs(out_dir, split, frames[:, 0], plans, frames, texts,
                                 out.success, max_videos=max_videos)
 
 
-def evaluate(episode_fn: Callable, split: language.Split, out_dir: str, *, episodes: int,
+def evaluate(episode_fn: Callable, env, out_dir: str, *, episodes: int,
              batch_size: int, seed: int = 0, encode: Callable = lambda g: {},
              splits=("seen", "novel"), settings: Optional[dict] = None, max_videos: int = 4,
              bootstrap: int = 1000, title: str = "UniPi evaluation",
@@ -62,38 +63,40 @@ def evaluate(episode_fn: Callable, split: language.Split, out_dir: str, *, episo
   """Runs every split, writes results.json, report.md and GIFs; returns the results dict.
 
   Args:
-    episode_fn: jitted `(goal [B, 4], keys [B], **encode(goal)) -> Rollout`.
-    split: the seen/novel instruction split.
+    episode_fn: jitted `(goal [B, G], keys [B], **encode(goal)) -> Rollout`.
+    env: the environment (its task interface: `goal_table`, `goal_kinds`, `GOAL_KINDS`,
+      `instruction`, `check_goals`, `PROGRESS_STAGES`).
     out_dir: where to write.
     episodes, batch_size: episodes per split and scenes per jitted batch.
     seed: seeds the instruction draw (split-specific offsets) and the rollouts.
-    encode: host function goal [B, 4] -> extra keyword arrays (instruction tokens).
-    splits: which splits to run.
+    encode: host function goal [B, G] -> extra keyword arrays (instruction tokens).
+    splits: which of the env's instruction splits to run (`env.goal_table` names; None is
+      the env's own split, reported as "all").
     settings: recorded in the JSON and the report.
     max_videos: GIFs per split.
     bootstrap: bootstrap resamples (0: off).
-    stages: names of the env's progress flags (`env.PROGRESS_STAGES`) for the
-      failure breakdown of `Rollout.progress` (table per split); none: no breakdown.
+    stages: names of the progress flags for the failure breakdown of `Rollout.progress`
+      (table per split); default `env.PROGRESS_STAGES`.
   """
   if episodes < 1:
     raise ValueError(f"episodes={episodes}; expected >= 1")
   os.makedirs(out_dir, exist_ok=True)
   outcomes, kinds, per_episode, videos, seconds, progress = {}, {}, {}, {}, {}, {}
   has_plans = True
-  for i, name in enumerate(splits):
-    out, dt = run_split(episode_fn, rollout_lib.split_goals(split, name), episodes=episodes,
+  for i, split in enumerate(splits):
+    name = "all" if split is None else split
+    out, dt = run_split(episode_fn, env, split, episodes=episodes,
                         batch_size=batch_size, seed=seed + 1000 * i, encode=encode)
-    outcomes[name], kinds[name] = out.success, rollout_lib.instruction_kind(out.goal)
-    per_episode[name] = [{"instruction": language.instruction_text(g), "success": bool(s)}
+    outcomes[name], kinds[name] = out.success, env.goal_kinds(out.goal)
+    per_episode[name] = [{"instruction": env.instruction(g), "success": bool(s)}
                          for g, s in zip(out.goal, out.success)]
-    videos[name] = _gif_entries(out_dir, name, out, max_videos)
+    videos[name] = _gif_entries(out_dir, name, out, max_videos, env.instruction)
     has_plans = has_plans and out.plans.shape[1] > 0
     seconds[name] = dt
     if out.progress.shape[1]:
       progress[name] = out.progress
-  table = metrics.results_table(outcomes, kinds, bootstrap=bootstrap)
-  if progress and stages is None:
-    stages = [f"stage_{i}" for i in range(next(iter(progress.values())).shape[1])]
+  table = metrics.results_table(outcomes, kinds, bootstrap=bootstrap, kind_names=env.GOAL_KINDS)
+  stages = env.PROGRESS_STAGES if stages is None else stages
   breakdown = metrics.progress_breakdown(progress, stages) if progress else {}
   settings = dict(settings or {}, episodes_per_split=episodes, batch_size=batch_size, seed=seed,
                   backend=jax.default_backend())
@@ -114,3 +117,42 @@ def evaluate(episode_fn: Callable, split: language.Split, out_dir: str, *, episo
   results["out_dir"] = out_dir
   return results
 
+
+
+def task_rates(per_task: dict) -> dict:
+  """{task: the "all" cell (JSON Rate) of its single split} of `evaluate` results per task."""
+  out = {}
+  for task, res in per_task.items():
+    (row,) = res["table"].values()
+    out[task] = row["all"]
+  return out
+
+
+def tasks_markdown(rates: dict, title: str = "Task completion per task (%)") -> str:
+  """Markdown: one row per task, its success mean +- binomial s.e. (n episodes)."""
+  lines = [f"**{title}** (mean ± binomial s.e. over episodes; n = episodes)", "",
+           "| task | success |", "|---|---|"]
+  for task, r in rates.items():
+    cell = (f"{r['mean']:.1f} ± {r['stderr']:.1f} (n={r['episodes']})"
+            if r.get("mean") is not None else "n/a")
+    lines.append(f"| {task} | {cell} |")
+  return "\n".join(lines) + "\n"
+
+
+def write_tasks_report(per_task: dict, out_dir: str, *, title: str, settings: dict) -> dict:
+  """OUT/results.json and OUT/report.md of a multi-task evaluation from each task's
+  `evaluate` results (written in OUT/<task>/); returns the combined results dict."""
+  rates = task_rates(per_task)
+  table_md = tasks_markdown(rates)
+  results = {"tasks": {t: {"success": rates[t], "table": r["table"], "settings": r["settings"],
+                           "progress": r["progress"], "seconds": r["seconds"],
+                           "out_dir": os.path.relpath(r["out_dir"], out_dir)}
+                       for t, r in per_task.items()},
+             "settings": dict(settings, backend=jax.default_backend())}
+  atomic.write_json(os.path.join(out_dir, RESULTS_FILE), results, allow_nan=False)
+  lines = [f"# {title}", "", table_md, "## Settings", ""]
+  lines += [f"- {k}: `{v}`" for k, v in results["settings"].items()]
+  lines += ["", "## Per task", ""]
+  lines += [f"- [{t}]({results['tasks'][t]['out_dir']}/{REPORT_FILE})" for t in per_task]
+  atomic.write_bytes(os.path.join(out_dir, REPORT_FILE), ("\n".join(lines) + "\n").encode())
+  return dict(results, markdown_table=table_md, out_dir=out_dir)

@@ -86,8 +86,8 @@ def progress_rates(progress: np.ndarray, stages: Sequence[str]) -> dict:
           for i, s in enumerate(stages)}
 
 
-def _run(fn, split, name, episodes, batch, seed):
-  goals = rollout_lib.sample_goals(rollout_lib.split_goals(split, name), episodes, seed)
+def _run(fn, env, name, episodes, batch, seed):
+  goals = rollout_lib.draw_goals(env, name, episodes, seed)
   return rollout_lib.run_batches(fn, goals, batch, seed)
 
 
@@ -176,7 +176,7 @@ def rung_replay(workdir: str, *, episodes: int = 256, batch_size: int = 64, seed
   stages = tuple(getattr(env, "PROGRESS_STAGES", ()))
   success, breakdown, t0 = {}, {}, time.perf_counter()
   for i, name in enumerate(splits):
-    out = _run(fn, env.split, name, episodes, batch_size, _split_seed(seed, i))
+    out = _run(fn, env, name, episodes, batch_size, _split_seed(seed, i))
     success[name] = float(out.success.mean())
     if stages:
       breakdown[name] = progress_rates(out.progress, stages)
@@ -203,7 +203,7 @@ def rung_sensitivity(workdir: str, *, episodes: int = 256, batch_size: int = 64,
     pfn = with_perturbation(fn, p)
     success, breakdown = {}, {}
     for i, name in enumerate(splits):
-      out = _run(pfn, env.split, name, episodes, batch_size, _split_seed(seed, i))
+      out = _run(pfn, env, name, episodes, batch_size, _split_seed(seed, i))
       success[name] = float(out.success.mean())
       if out.progress.shape[1]:
         breakdown[name] = progress_rates(out.progress, env.PROGRESS_STAGES)
@@ -296,7 +296,7 @@ def rung_idm(workdir: str, *, episodes: int = 256, batch_size: int = 64, seed: i
       oracle_action=env.oracle_action)), (idm.params,))
   t0, per_split = time.perf_counter(), {}
   for i, name in enumerate(splits):
-    pred, demo = _run(fn, env.split, name, episodes, batch_size, _split_seed(seed, i))
+    pred, demo = _run(fn, env, name, episodes, batch_size, _split_seed(seed, i))
     per_split[name] = idm_metrics(pred, demo, label_steps(n, execution.frame_stride, offset),
                                   space)
   ev = policies.evaluate_workdir(
@@ -402,7 +402,7 @@ def rung_planner(workdir: str, *, episodes: int = 64, batch_size: int = 16, seed
   t0, per_split = time.perf_counter(), {}
   for i, name in enumerate(splits):
     s = _split_seed(seed, i)
-    goals = rollout_lib.sample_goals(rollout_lib.split_goals(env.split, name), episodes, s)
+    goals = rollout_lib.draw_goals(env, name, episodes, s)
     plans, ref, x0, mask = rollout_lib.run_batches(fn, goals, batch_size, s, encode)
     per_split[name] = plan_quality(plans, ref, x0, mask)
   cells = ", ".join(f"{s} PSNR(changed) {_db(m['psnr_changed'])}, block moves "

@@ -71,21 +71,26 @@ def success_rate(outcomes, *, bootstrap: int = 0, seed: int = 0) -> Rate:
   return Rate(k, n, mean, 100.0 * binomial_stderr(k, n), boot)
 
 
-def results_table(outcomes: dict, kinds: dict, *, bootstrap: int = 0) -> dict:
+def results_table(outcomes: dict, kinds: dict, *, bootstrap: int = 0,
+                  kind_names=KINDS) -> dict:
   """{split: {kind: Rate, "all": Rate}} from per-split outcomes and kinds.
 
   Args:
     outcomes: {split: bool[N]} episode successes.
-    kinds: {split: int[N]} instruction kind of each episode (0 place, 1 relation).
+    kinds: {split: int[N]} instruction kind of each episode (an index into `kind_names`).
     bootstrap: resamples for the bootstrap s.e. (0: off).
+    kind_names: the env's `GOAL_KINDS` (paint_place: place, relation); an env of the one
+      kind "all" gets the "all" column only.
   """
+  kind_names = tuple(kind_names)
   table = {}
   for split, succ in outcomes.items():
     succ = np.asarray(succ, bool)
     kind = np.asarray(kinds[split])
     if kind.shape != succ.shape:
       raise ValueError(f"split {split!r}: kinds shape {kind.shape} != outcomes shape {succ.shape}")
-    row = {name: success_rate(succ[kind == i], bootstrap=bootstrap) for i, name in enumerate(KINDS)}
+    row = {name: success_rate(succ[kind == i], bootstrap=bootstrap)
+           for i, name in enumerate(kind_names) if name != "all"}
     row["all"] = success_rate(succ, bootstrap=bootstrap)
     table[split] = row
   return table
@@ -93,7 +98,7 @@ def results_table(outcomes: dict, kinds: dict, *, bootstrap: int = 0) -> dict:
 
 def table_markdown(table: dict, title: str = "Task completion (%)") -> str:
   """Markdown rendering of `results_table` (rows: splits, columns: kinds)."""
-  cols = list(KINDS) + ["all"]
+  cols = list(next(iter(table.values()))) if table else ["all"]
   lines = [f"**{title}** (mean ± binomial s.e. over episodes; n = episodes)", "",
            "| split | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
   for split, row in table.items():

@@ -15,7 +15,10 @@ A builder `(paths, env, options, abstract) -> Policy` restores what its policy
 needs from the workdir (`eval.workdir` layout; with `abstract`, parameter shapes
 only) and returns the jitted episode function with its host-side encoder and
 settings; `evaluate_workdir` hands it to `harness.evaluate`, `lower_workdir`
-lowers the same program.
+lowers the same program. `evaluate_tasks` runs one harness cell per task of a
+list (a multi-task run, e.g. trained on the cliport_train suite and evaluated on
+cliport_test), each task's env built at the run's resolution, and writes the
+per-task table.
 """
 from __future__ import annotations
 
@@ -25,11 +28,13 @@ from typing import Callable, Optional
 
 import jax
 
+from unipi_jax.envs import suites
 from unipi_jax.eval import agent as agent_lib
 from unipi_jax.eval import baselines as baselines_lib
 from unipi_jax.eval import harness, replay
 from unipi_jax.eval import rollout as rollout_lib
 from unipi_jax.eval import workdir as workdir_lib
+from unipi_jax.eval import trained as trained_lib
 from unipi_jax.eval.trained import Trained, load_trained
 from unipi_jax.models import count_params
 from unipi_jax.planning.planner import SampleConfig
@@ -73,8 +78,8 @@ class Policy:
   """A built policy: what the harness runs and records.
 
   Attributes:
-    episode_fn: jitted `(goal [B, 4], keys [B], **encode(goal)) -> Rollout` (a BoundJit).
-    encode: host `goal [B, 4] -> extra keyword arrays` (the instruction tokens).
+    episode_fn: jitted `(goal [B, G], keys [B], **encode(goal)) -> Rollout` (a BoundJit).
+    encode: host `goal [B, G] -> extra keyword arrays` (the instruction tokens).
     settings: recorded in results.json and the report.
     title: the report's title.
     models: {name: Trained or None} the policy restored.
@@ -98,18 +103,33 @@ def default_num_actions(env, frame_stride: int) -> int:
   return -(-env.config.episode_length // int(frame_stride))
 
 
-def token_encoder(coarse: Trained, tsr: Optional[Trained]) -> Callable:
-  """Host `goal [B, 4] -> {"text": ..., "tsr_text": ...}` with each model's tokenizer."""
+def token_encoder(coarse: Trained, tsr: Optional[Trained], instruction: Callable) -> Callable:
+  """Host `goal [B, G] -> {"text": ..., "tsr_text": ...}` with each model's tokenizer
+  (`instruction(goal) -> str`, the env's)."""
   tsr = tsr or coarse
 
   def encode(goals):
-    return {"text": rollout_lib.encode_goals(coarse.tokenizer, goals, coarse.config.text.max_len),
-            "tsr_text": rollout_lib.encode_goals(tsr.tokenizer, goals, tsr.config.text.max_len)}
+    return {"text": rollout_lib.encode_goals(coarse.tokenizer, goals, coarse.config.text.max_len,
+                                             instruction),
+            "tsr_text": rollout_lib.encode_goals(tsr.tokenizer, goals, tsr.config.text.max_len,
+                                                 instruction)}
   return encode
 
 
+def check_vocabulary(env, models: dict) -> None:
+  """ValueError naming an instruction of the env's split that a text model of `models` cannot
+  read (a word outside its vocabulary, or longer than its text.max_len), before any compile."""
+  texts = sorted({env.instruction(g) for g in env.goal_table()})
+  for name, m in models.items():
+    if m is not None and m.tokenizer is not None and m.config.text.encoder == "learned":
+      try:
+        trained_lib.check_instructions(m.tokenizer, texts, m.config.text.max_len)
+      except ValueError as e:
+        raise ValueError(f"{type(env).__name__} ({name} run): {e}") from None
+
+
 def oracle_episode_fn(env) -> rollout_lib.BoundJit:
-  """jit((goal [B,4], keys [B]) -> Rollout) of the scripted oracle over the full episode."""
+  """jit((goal [B,G], keys [B]) -> Rollout) of the scripted oracle over the full episode."""
   length = env.config.episode_length
   stride = next(s for s in (4, 2, 1) if length % s == 0)
   return rollout_lib.BoundJit(jax.jit(lambda goal, keys: rollout_lib.oracle_episodes(
@@ -160,7 +180,7 @@ def build_unipi(paths, env, options: Options, abstract: bool = False) -> Policy:
                   execution=str(agent.execution), plan_actions=n, horizon=agent.planner.horizon,
                   **_runs(models))
   return Policy(unipi_episode_fn(env, agent, params, n),
-                token_encoder(models["planner"], models["tsr"]), settings,
+                token_encoder(models["planner"], models["tsr"], env.instruction), settings,
                 "UniPi: task completion on seen and novel instructions", models, agent)
 
 
@@ -212,7 +232,8 @@ def build_baseline(paths, env, options: Options, abstract: bool = False) -> Poli
   if trained.config.kind == "diffuser":
     settings["sampling"] = str(options.coarse_sampling)
   encode = lambda goals: {"text": rollout_lib.encode_goals(trained.tokenizer, goals,
-                                                           trained.config.text.max_len)}
+                                                           trained.config.text.max_len,
+                                                           env.instruction)}
   return Policy(baseline_episode_fn(env, act, trained.params, n, context, every, execution),
                 encode, settings, f"Baseline {name}: task completion on seen and novel instructions",
                 {"policy": trained})
@@ -247,10 +268,9 @@ def evaluate_workdir(workdir: str, options: Options = Options(), *, policy: str 
               "episode_length": env.config.episode_length,
               "resolution": f"{env.config.height}x{env.config.width}", **built.settings}
   return harness.evaluate(
-      built.episode_fn, env.split, out_dir or os.path.join(workdir, f"eval_{policy}"),
+      built.episode_fn, env, out_dir or os.path.join(workdir, f"eval_{policy}"),
       episodes=episodes, batch_size=batch_size, seed=seed, encode=built.encode, splits=splits,
-      settings=settings, max_videos=max_videos, title=built.title,
-      stages=getattr(env, "PROGRESS_STAGES", None))
+      settings=settings, max_videos=max_videos, title=built.title)
 
 
 def lower_workdir(workdir: str, options: Options = Options(), *, policy: str = "unipi",
@@ -269,6 +289,49 @@ def lower_workdir(workdir: str, options: Options = Options(), *, policy: str = "
   built = build(paths, env, options, abstract=abstract)
   if episodes < 1:
     raise ValueError(f"episodes={episodes}; expected >= 1")
-  drawn = rollout_lib.sample_goals(rollout_lib.split_goals(env.split, splits[0]), episodes, seed)
+  drawn = rollout_lib.draw_goals(env, splits[0], episodes, seed)
   return rollout_lib.run_batches(built.episode_fn, drawn, batch_size, seed, built.encode,
                                  lower_only=True)
+
+
+def evaluate_tasks(workdir: str, options: Options = Options(), *, tasks, policy: str = "unipi",
+                   episodes: int = 32, batch_size: int = 16, seed: int = 0,
+                   out_dir: Optional[str] = None, max_videos: int = 4,
+                   dirs: Optional[dict] = None) -> dict:
+  """Evaluates `policy` of `workdir` on every task of `tasks` (a suite name or a list of
+  registered task names); returns the combined results dict.
+
+  One harness cell per task: the task's env is built at the run's resolution
+  (`workdir.task_env`: a task the dataset holds keeps its recorded config), the
+  policy is built for it (its own compile: each task has its own MJX model), and
+  `episodes` instructions of the task's own split run with the same fresh-scene
+  seeding as a single-task evaluation (`seed`, episode keys fold_in(key(seed), i)).
+  Writes OUT/<task>/{results.json, report.md, GIFs} and OUT/{results.json,
+  report.md} with per-task success +- s.e. (OUT default `workdir`/eval_<policy>).
+  """
+  build = _builder(policy)
+  if policy == "replay":
+    raise ValueError("policy='replay' replays the demos of one task's dataset; expected one of "
+                     f"{tuple(p for p in POLICIES if p != 'replay')} for a task list")
+  tasks = suites.resolve(tasks)
+  if episodes < 1:
+    raise ValueError(f"episodes={episodes}; expected >= 1")
+  paths = workdir_lib.paths(workdir, dirs)
+  out_dir = out_dir or os.path.join(workdir, f"eval_{policy}")
+  envs = {t: workdir_lib.task_env(paths[workdir_lib.DATA], t) for t in tasks}
+  per_task, title = {}, None
+  for task, env in envs.items():
+    print(f"[eval] task {task}", flush=True)
+    built = build(paths, env, options)
+    check_vocabulary(env, built.models)
+    title = built.title.split(":")[0]
+    settings = {"policy": policy, "task": task, "env": type(env).__name__,
+                "split": env.config.split, "episode_length": env.config.episode_length,
+                "resolution": f"{env.config.height}x{env.config.width}", **built.settings}
+    per_task[task] = harness.evaluate(
+        built.episode_fn, env, os.path.join(out_dir, task), episodes=episodes,
+        batch_size=batch_size, seed=seed, encode=built.encode, splits=(None,),
+        settings=settings, max_videos=max_videos, title=f"{built.title} ({task})")
+  return harness.write_tasks_report(per_task, out_dir, title=f"{title}: task completion per task",
+                                    settings={"policy": policy, "tasks": list(tasks),
+                                              "episodes_per_task": episodes, "seed": seed})

@@ -1,6 +1,6 @@
 """Jit-compiled batched rollouts: B fresh scenes, plan, act in MJX, check success.
 
-One batch of episodes is one jitted function of (goals [B, 4], episode keys
+One batch of episodes is one jitted function of (goals [B, G], episode keys
 [B], instruction tokens [B, L]): reset B scenes with the given goals (vmap),
 plan and act (`planning.run_policy`, `lax.scan` over plans and actions) and
 evaluate the task's success on the final state. Goals are drawn and tokenised
@@ -24,7 +24,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from unipi_jax.envs.tasks.paint_place import language
 from unipi_jax.models.frames import to_float, to_uint8
 from unipi_jax.planning import actions as actions_lib
 from unipi_jax.planning import context_policy
@@ -38,7 +37,7 @@ class Rollout:
 
   Attributes:
     success: bool[B] task success on the final state.
-    goal: int32[B, 4] the instruction goals (see envs.tasks.paint_place.language).
+    goal: int32[B, G] the instruction goals (the env's `goal_table` rows).
     frames: uint8[B, N + 1, H, W, 3] observations every `frame_stride` control steps.
     plans: uint8[B, P, T, H, W, 3] the video plans made (P = 0 for the oracle).
     controls: float32[B, S, 7] the control actions sent to the environment.
@@ -54,10 +53,8 @@ class Rollout:
 
 
 def final_progress(env, final) -> jax.Array:
-  """bool[B, K]: `env.progress` of each final state, or bool[B, 0] if the env has none."""
-  if hasattr(env, "progress"):
-    return jax.vmap(env.progress)(final).astype(bool)
-  return jnp.zeros((jax.tree.leaves(final)[0].shape[0], 0), bool)
+  """bool[B, K]: `env.progress` of each final state (K = len(env.PROGRESS_STAGES), maybe 0)."""
+  return jax.vmap(env.progress)(final).astype(bool)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,36 +76,51 @@ class UniPiAgent:
   execution: policy_lib.ExecutionConfig
 
 
-def sample_goals(goals: np.ndarray, num: int, seed: int, place_fraction: float = 0.5) -> np.ndarray:
-  """`num` goals of a split (host): round(num * place_fraction) Place goals, the rest
-  Relation goals, each drawn uniformly from the split's goals of that kind, shuffled.
+def sample_goals(goals: np.ndarray, num: int, seed: int, kinds: np.ndarray,
+                 fractions=None) -> np.ndarray:
+  """`num` goals of a split (host), stratified by goal kind: kind k (in index order, kinds
+  with goals only) gets round(num * (f_0 + .. + f_k)) - round(num * (f_0 + .. + f_{k-1}))
+  episodes, each drawn uniformly from the split's goals of that kind; then shuffled.
 
-  Stratifying by kind keeps both columns of the table populated (a split has
-  far more Relation than Place instructions). A split lacking one kind gives
-  all episodes to the other.
+  `kinds` int[N] is `env.goal_kinds(goals)`; `fractions` (one per kind present, default
+  equal) sum to 1. Stratifying keeps every kind's column populated (paint_place's splits
+  have far more Relation than Place instructions).
   """
   goals = np.asarray(goals, np.int32)
-  if goals.ndim != 2 or goals.shape[1] != language.GOAL_SIZE or not len(goals):
-    raise ValueError(f"goals has shape {goals.shape}; expected [N >= 1, {language.GOAL_SIZE}]")
+  if goals.ndim != 2 or not len(goals):
+    raise ValueError(f"goals has shape {goals.shape}; expected [N >= 1, G]")
+  kinds = np.asarray(kinds).reshape(-1)
+  if kinds.shape != (len(goals),):
+    raise ValueError(f"kinds has shape {kinds.shape}; expected [{len(goals)}], one per goal")
+  present = sorted(set(kinds.tolist()))
+  fractions = [1.0 / len(present)] * len(present) if fractions is None else list(fractions)
+  if len(fractions) != len(present):
+    raise ValueError(f"{len(fractions)} fractions for {len(present)} goal kinds {present}")
   rng = np.random.default_rng(seed)
-  place, rel = language.by_kind(goals)
-  n_place = int(round(num * place_fraction)) if len(place) and len(rel) else (num if len(place) else 0)
-  drawn = np.concatenate([place[rng.integers(0, max(len(place), 1), n_place)] if n_place else
-                          np.zeros((0, language.GOAL_SIZE), np.int32),
-                          rel[rng.integers(0, max(len(rel), 1), num - n_place)] if num > n_place else
-                          np.zeros((0, language.GOAL_SIZE), np.int32)])
+  bounds = [int(round(num * sum(fractions[:i]))) for i in range(len(present))] + [num]
+  parts = []
+  for i, k in enumerate(present):
+    pool, n = goals[kinds == k], bounds[i + 1] - bounds[i]
+    if n > 0:
+      parts.append(pool[rng.integers(0, len(pool), n)])
+  drawn = np.concatenate(parts) if parts else np.zeros((0, goals.shape[1]), np.int32)
   return drawn[rng.permutation(num)]
 
 
-def encode_goals(tokenizer, goals: np.ndarray, max_len: int) -> dict:
-  """{"text_ids": int32[B, L], "text_mask": bool[B, L]} of the goals' sentences (host)."""
-  ids, mask = tokenizer.encode([language.instruction_text(g) for g in goals], max_len)
+def draw_goals(env, split, num: int, seed: int) -> np.ndarray:
+  """`num` goals of the env's instruction split `split` (None: its config's), stratified by
+  `env.goal_kinds` (`sample_goals`); checked by `env.check_goals`. Host."""
+  table = split_goals(env, split)
+  drawn = sample_goals(table, num, seed, env.goal_kinds(table))
+  env.check_goals(drawn)
+  return drawn
+
+
+def encode_goals(tokenizer, goals: np.ndarray, max_len: int, instruction: Callable) -> dict:
+  """{"text_ids": int32[B, L], "text_mask": bool[B, L]} of the goals' sentences
+  (`instruction(goal) -> str`, the env's; host)."""
+  ids, mask = tokenizer.encode([instruction(g) for g in goals], max_len)
   return {"text_ids": np.asarray(ids, np.int32), "text_mask": np.asarray(mask, bool)}
-
-
-def instruction_kind(goals: np.ndarray) -> np.ndarray:
-  """0 for place, 1 for relation instructions (goal[:, 0])."""
-  return np.asarray(goals)[:, 0].astype(np.int32)
 
 
 def idm_pair_apply(idm_module, action_space: str = "joints_raw") -> Callable:
@@ -136,7 +148,7 @@ def unipi_episodes(env, agent: UniPiAgent, params: dict, goal: jax.Array, keys: 
     env: the environment (static structure; `step`, `render`, `arm_qpos`, `success`).
     agent: the policy's static structure.
     params: {"coarse", "tsr", "idm"} parameters.
-    goal: int32[B, 4] the instruction of each scene.
+    goal: int32[B, G] the instruction of each scene.
     keys: [B] PRNG keys, one per episode (`episode_keys`): the scene is
       `env.reset(key, goal)`, as in the demo generator.
     text, tsr_text: the instructions' tokens for the coarse and TSR models
@@ -266,7 +278,7 @@ class BoundJit:
 def run_batches(episode_fn: Callable, goals: np.ndarray, batch_size: int, seed: int,
                 encode: Callable = lambda g: {}, lower_only: bool = False,
                 progress: Callable = None) -> Rollout:
-  """Runs `episode_fn(goal [B,4], keys [B], **encode(goal))` over all goals in batches of B.
+  """Runs `episode_fn(goal [B,G], keys [B], **encode(goal))` over all goals in batches of B.
 
   Episode i (the i-th goal) uses `episode_keys(seed, i)`. The last batch is
   padded by repeating its last goal (fixed shapes, one compile); padded
@@ -292,6 +304,6 @@ def run_batches(episode_fn: Callable, goals: np.ndarray, batch_size: int, seed: 
   return jax.tree.map(lambda *x: np.concatenate(x, axis=0)[:len(goals)], *outs)
 
 
-def split_goals(split: language.Split, name: str) -> np.ndarray:
-  """int32[N, 4] goals of split `name` ("seen" / "novel")."""
-  return np.asarray(split.goals(name), np.int32)
+def split_goals(env, name) -> np.ndarray:
+  """int32[N, G] goals of the env's instruction split `name` (None: its config's)."""
+  return np.asarray(env.goal_table(name), np.int32)

@@ -24,12 +24,33 @@ def paths(workdir: str, dirs: Optional[dict] = None) -> dict:
   return out
 
 
+def _env_config(cfg):
+  return {k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()}
+
+
 def env_from_dataset(data_dir: str):
-  """The environment a dataset was generated with (name and config from its manifest)."""
+  """The environment a dataset was generated with (name and config from its manifest).
+
+  A mixed dataset (`data.mixed`) has several: ValueError naming them (see `task_env`).
+  """
   manifest = store.read_json(os.path.join(data_dir, store.MANIFEST))
-  cfg = manifest["config"]["env_config"]
-  cfg = {k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()}
-  return registry.make(manifest["env"], **cfg)
+  if manifest.get("tasks"):
+    raise ValueError(f"{data_dir} is a mixed dataset of tasks {list(manifest['tasks'])}; "
+                     "expected a single-task dataset here (evaluate a multi-task run with "
+                     "--tasks / eval.tasks)")
+  return registry.make(manifest["env"], **_env_config(manifest["config"]["env_config"]))
+
+
+def task_env(data_dir: str, task: str):
+  """Environment `task` for a run trained on the dataset `data_dir`: the config the dataset
+  recorded for it when it holds the task, else the task's defaults at the dataset's
+  resolution (frames' height and width)."""
+  manifest = store.read_json(os.path.join(data_dir, store.MANIFEST))
+  tasks = manifest.get("tasks") or {manifest["env"]: {"env_config": manifest["config"]["env_config"]}}
+  if task in tasks:
+    return registry.make(task, **_env_config(tasks[task]["env_config"]))
+  h, w = manifest["arrays"]["frames"]["shape"][1:3]
+  return registry.make(task, height=h, width=w)
 
 
 def manifest_text(data_dir: str) -> str:

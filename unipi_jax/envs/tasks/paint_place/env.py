@@ -125,6 +125,7 @@ class PaintPlaceEnv(core.Env):
   """Paint white blocks in bowls, then place them in the box as instructed."""
   config_cls = PaintPlaceConfig
   PROGRESS_STAGES = PROGRESS_STAGES
+  GOAL_KINDS = language.KINDS   # goal[0]: PLACE, RELATION
 
   def __init__(self, config=None):
     super().__init__(config)
@@ -290,9 +291,53 @@ class PaintPlaceEnv(core.Env):
     """ValueError if an episode of `length` control steps cannot hold the oracle's schedule."""
     oracle.check_episode_length(length)
 
+  # ---- the task interface (host side; see core.Env's task hooks) ----------
+
+  @property
+  def goal_size(self):
+    """4: [kind, colour, relation, reference colour] (see language)."""
+    return language.GOAL_SIZE
+
+  def goal_table(self, split=None):
+    """np.int32[K, 4] every goal of `split` ("seen", "novel", "all"; None: config.split),
+    place goals first."""
+    split = self.config.split if split is None else split
+    if split not in SPLITS:
+      raise ValueError(f"paint_place split {split!r}; expected one of {SPLITS}")
+    goals = language.all_goals() if split == "all" else self.split.goals(split)
+    return np.asarray(goals, np.int32)
+
+  def goal_kinds(self, goals):
+    """np.int32[B]: 0 (place) or 1 (relation) of int[B, 4] goals (goal[:, 0])."""
+    return np.asarray(goals).reshape(-1, language.GOAL_SIZE)[:, 0].astype(np.int32)
+
+  def demo_goals(self, seed, indices, split=None):
+    """Goals of demo episodes `indices`: Place with prob place_fraction, uniform within a kind
+    of `split`'s goals (None: config.split). Deterministic per (seed, episode index),
+    independent of batching."""
+    return language.sample_demo_goals(self.goal_table(split), self.config.place_fraction, seed,
+                                      indices)
+
   def instruction(self, goal):
     """Host-side instruction text of a goal (numpy or jax int[4])."""
     return language.instruction_text(np.asarray(goal))
+
+  def check_goals(self, goals):
+    """ValueError naming the first row of int[4] / int[B, 4] `goals` that is not a goal of the
+    language (`language.all_goals`)."""
+    super().check_goals(goals)
+    goals = np.asarray(goals).reshape(-1, language.GOAL_SIZE)
+    known = {tuple(g) for g in language.all_goals().tolist()}
+    for i, g in enumerate(goals.tolist()):
+      if tuple(g) not in known:
+        raise ValueError(f"goal row {i} = {g} is not a paint_place goal; expected [kind, colour, "
+                         f"relation, reference colour] as language.parse gives, e.g. "
+                         f"{language.parse('put a red block in the box').tolist()} or "
+                         f"{language.parse('put a red block left of the cyan block').tolist()}")
+
+  def split_info(self):
+    """The seen/novel split (`language.Split.to_json`), a dataset's split.json."""
+    return self.split.to_json()
 
 
 def camera_axes(mj_model, camera):

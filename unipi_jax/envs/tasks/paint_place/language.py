@@ -77,6 +77,21 @@ def by_kind(goals):
   return goals[goals[:, 0] == PLACE], goals[goals[:, 0] == RELATION]
 
 
+def sample_demo_goals(goals, place_fraction, seed, indices):
+  """Goals of demo episodes ``indices``: Place with prob ``place_fraction``, uniform within a kind.
+
+  Deterministic per (seed, episode index), independent of batching
+  (`PaintPlaceEnv.demo_goals`).
+  """
+  place, rel = by_kind(goals)
+  out = np.empty((len(indices), GOAL_SIZE), np.int32)
+  for j, i in enumerate(indices):
+    rng = np.random.default_rng([seed, int(i), 1])
+    pool = place if len(rel) == 0 or (len(place) and rng.random() < place_fraction) else rel
+    out[j] = pool[rng.integers(len(pool))]
+  return out
+
+
 def all_goals():
   """All instruction goals, place first, as int32[N, 4] in a fixed order."""
   goals = [(PLACE, c, NONE, NONE) for c in range(len(COLOURS))]
