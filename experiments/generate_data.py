@@ -3,6 +3,11 @@
   python -m experiments.generate_data --task paint_place --split seen --episodes 200000 \\
       --out /data/paint_place_seen --resolution 48x64 --batch 4096 --seed 0 --preview 8
 
+  # one mixed-task dataset: episodes split evenly over the tasks, generated batched per task
+  python -m experiments.generate_data --suite cliport_train --vocab_tasks cliport_test \\
+      --episodes 200000 --out /data/cliport_train --batch 4096 --frame_stride 4
+  python -m experiments.generate_data --task paint_place,OTHER --episodes 64 --out /tmp/mixed
+
 Resumable: rerunning the same command after a kill skips the shards already
 written and verified. ``--preview K`` also writes ``DIR/preview.gif`` (a grid of
 the first K episodes captioned with their instructions).
@@ -13,14 +18,21 @@ import os
 import sys
 
 from experiments.cli import run_main
-from unipi_jax.data import dataset, generate, preview
+from unipi_jax.data import dataset, generate, mixed, preview
 
 
 def parse_args(argv):
   p = argparse.ArgumentParser(prog="python -m experiments.generate_data", description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
-  p.add_argument("--task", default="paint_place", help="registered environment name")
-  p.add_argument("--split", default="seen", choices=("seen", "novel", "all"))
+  p.add_argument("--task", default=None,
+                 help="registered environment name (default paint_place), or comma-separated "
+                      "names (or suites) for one mixed-task dataset")
+  p.add_argument("--suite", default=None, help="a suite of unipi_jax.envs.suites (e.g. "
+                 "cliport_train): one mixed-task dataset of its tasks")
+  p.add_argument("--vocab_tasks", default="", help="mixed datasets: tasks (or a suite) whose "
+                 "instructions join the tokenizer's corpus without demos (e.g. cliport_test)")
+  p.add_argument("--split", default=None,
+                 help="instruction split (paint_place: seen, novel, all; default: each task's own)")
   p.add_argument("--episodes", type=int, required=True)
   p.add_argument("--out", required=True, help="dataset directory")
   p.add_argument("--resolution", default="48x64", help="HEIGHTxWIDTH of the frames")
@@ -52,13 +64,27 @@ def main(argv=None):
   args = parse_args(sys.argv[1:] if argv is None else argv)
   if args.episodes < 1:
     raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
-  manifest = generate.generate(
-      args.task, args.split, args.episodes, args.out, generate.parse_resolution(args.resolution),
-      args.seed, batch_size=args.batch, episodes_per_shard=args.episodes_per_shard,
-      overwrite=args.overwrite, progress=not args.no_progress, compress=not args.no_compress,
-      frame_stride=args.frame_stride)
+  if args.task and args.suite:
+    raise ValueError(f"--task {args.task!r} and --suite {args.suite!r}: give one")
+  spec = args.suite or args.task or "paint_place"
+  common = dict(batch_size=args.batch, episodes_per_shard=args.episodes_per_shard,
+                overwrite=args.overwrite, progress=not args.no_progress,
+                compress=not args.no_compress, frame_stride=args.frame_stride)
+  resolution = generate.parse_resolution(args.resolution)
+  if args.suite or "," in spec:
+    manifest = mixed.generate_mixed(spec, args.episodes, args.out, resolution, args.seed,
+                                    split=args.split, vocab_tasks=args.vocab_tasks, **common)
+  else:
+    if args.vocab_tasks:
+      raise ValueError(f"--vocab_tasks {args.vocab_tasks!r} applies to mixed-task datasets "
+                       "(--task a,b or --suite); expected none for one task")
+    manifest = generate.generate(spec, args.split or "seen", args.episodes, args.out, resolution,
+                                 args.seed, **common)
   summary = {"out": args.out, "episodes": manifest["episodes"], "shards": manifest["num_shards"],
              "success_rate": manifest.get("success_rate")}
+  if manifest.get("tasks"):
+    summary["tasks"] = {t: {"episodes": m["episodes"], "success_rate": m["success_rate"]}
+                        for t, m in manifest["tasks"].items()}
   if args.preview:
     summary["preview"] = write_preview(args.out, args.preview,
                                        args.preview_path or os.path.join(args.out, "preview.gif"))

@@ -23,3 +23,127 @@ def pytest_collection_modifyitems(config, items):
   for item in items:
     if "gpu" in item.keywords and not has_gpu:
       item.add_marker(skip_gpu)
+
+
+# ---- tiny task environments (the task interface without paint_place) -------------
+
+import dataclasses  # noqa: E402
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from unipi_jax.envs import core, registry, robot  # noqa: E402
+
+
+@dataclasses.dataclass(frozen=True)
+class TurnConfig(core.EnvConfig):
+  """A one-block scene; the goal turns the arm's base joint.
+
+  Attributes:
+    split: "train" (turn by 1..3 steps) or "test" (by 4..5).
+    episode_length: control steps per episode.
+    step_rad: radians per step of the instruction.
+  """
+  num_blocks: int = 1
+  num_bowls: int = 1
+  with_box: bool = False
+  split: str = "train"
+  episode_length: int = 80
+  step_rad: float = 0.1
+
+  def validate(self):
+    super().validate()
+    if self.split not in ("train", "test"):
+      raise ValueError(f"TurnConfig.split={self.split!r}: expected 'train' or 'test'")
+
+
+class TurnEnv(core.Env):
+  """Turn the base joint left or right by n steps: the whole task interface in a few lines.
+
+  goal int32[2] = [direction (0 left, 1 right), steps]; kinds by direction.
+  """
+  config_cls = TurnConfig
+  GOAL_KINDS = ("left", "right")
+  PROGRESS_STAGES = ("moved", "success")
+  VERB = "turn"
+  goal_size = 2
+
+  def goal_table(self, split=None):
+    split = self.config.split if split is None else split
+    steps = {"train": (1, 2, 3), "test": (4, 5)}[split]
+    return np.array([[d, n] for d in (0, 1) for n in steps], np.int32)
+
+  def goal_kinds(self, goals):
+    return np.asarray(goals).reshape(-1, 2)[:, 0].astype(np.int32)
+
+  def demo_goals(self, seed, indices):
+    table = self.goal_table()
+    return np.stack([table[np.random.default_rng([seed, int(i), 1]).integers(len(table))]
+                     for i in indices]).astype(np.int32)
+
+  def instruction(self, goal):
+    d, n = (int(v) for v in goal)
+    return f"{self.VERB} the arm {('left', 'right')[d]} by {n} steps"
+
+  def check_goals(self, goals):
+    super().check_goals(goals)
+    for i, g in enumerate(np.asarray(goals).reshape(-1, 2).tolist()):
+      if g[0] not in (0, 1) or not 1 <= g[1] <= 5:
+        raise ValueError(f"goal row {i} = {g}: expected [direction 0|1, steps 1..5]")
+
+  def task_reset(self, rng, state):
+    g = self.goal_table()[0]
+    return state.replace(task={"goal": jnp.asarray(g, jnp.int32)})
+
+  def reset(self, rng, goal=None):
+    state = super().reset(rng)
+    return state if goal is None else state.replace(task={"goal": jnp.asarray(goal, jnp.int32)})
+
+  def _target(self, state):
+    g = state.task["goal"]
+    return (jnp.where(g[0] == 0, 1.0, -1.0) * g[1] * self.config.step_rad
+            + jnp.asarray(robot.HOME_Q, jnp.float32)[0])
+
+  def oracle_action(self, state):
+    q = jnp.asarray(robot.HOME_Q, jnp.float32).at[0].set(self._target(state))
+    return jnp.concatenate([q, jnp.zeros(1)])
+
+  def success(self, state):
+    return jnp.abs(self.arm_qpos(state)[0] - self._target(state)) < 0.02
+
+  def progress(self, state):
+    moved = jnp.abs(self.arm_qpos(state)[..., 0] - robot.HOME_Q[0]) > 0.05
+    return jnp.stack([moved, self.success(state)], axis=-1)
+
+  def check_demo_length(self, length):
+    if length < 8:
+      raise ValueError(f"episode_length={length}: expected >= 8 control steps")
+
+
+class SpinEnv(TurnEnv):
+  """TurnEnv under another name and verb (a second task of a mixed dataset)."""
+  VERB = "spin"
+
+
+@dataclasses.dataclass(frozen=True)
+class TurnTestConfig(TurnConfig):
+  """TurnConfig whose default split is the held-out one (4 or 5 steps)."""
+  split: str = "test"
+
+
+class TurnTestEnv(TurnEnv):
+  """TurnEnv on its held-out instructions (a test task: no demos of it are trained on)."""
+  config_cls = TurnTestConfig
+
+
+TINY_TASKS = {"tiny_turn": TurnEnv, "tiny_spin": SpinEnv, "tiny_turn_test": TurnTestEnv}
+
+
+@pytest.fixture(scope="module")
+def tiny_tasks():
+  """Registers TINY_TASKS for the module's tests and unregisters them afterwards."""
+  for name, cls in TINY_TASKS.items():
+    registry.register(name, cls)
+  yield tuple(TINY_TASKS)
+  for name in TINY_TASKS:
+    registry._REGISTRY.pop(name, None)

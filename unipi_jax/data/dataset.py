@@ -28,7 +28,8 @@ class DemoDataset:
     self.split = split
     self.episodes = manifest["episodes"]
     self.specs = manifest["arrays"]
-    self.tasks = list(manifest.get("tasks") or [manifest.get("env")])
+    self.tasks = list((manifest.get("config") or {}).get("tasks") or [manifest.get("env")]) \
+        if manifest.get("tasks") else [manifest.get("env")]
 
   @classmethod
   def open(cls, directory, verify=True):
@@ -94,6 +95,14 @@ class DemoDataset:
     """The dataset as a dict of jax arrays in device memory (see ``load_to_device``)."""
     data = self.load(keys or numeric_keys(self.specs), frame_stride)
     return {k: jax.device_put(v, sharding) for k, v in data.items()}
+
+
+def dataset_vocabulary(directory):
+  """The "vocabulary" instructions of a mixed dataset's manifest (`data.mixed`: every
+  instruction of its tasks' goal tables); [] for a single-task dataset or no directory."""
+  if not directory or not os.path.exists(os.path.join(directory, store.MANIFEST)):
+    return []
+  return list(store.load_manifest(directory).get("vocabulary") or [])
 
 
 def numeric_keys(specs):

@@ -58,7 +58,8 @@ def episode(env, rng, goal, length, collect="scan"):
     frames = jax.lax.dynamic_update_index_in_dim(frames, env.render(final), t, 0)
     qpos = jax.lax.dynamic_update_index_in_dim(qpos, env.arm_qpos(final), t, 0)
   return {"frames": frames, "actions": actions.astype(jnp.float32),
-          "qpos": qpos.astype(jnp.float32), "goal": state.task.goal, "success": env.success(final)}
+          "qpos": qpos.astype(jnp.float32), "goal": jnp.asarray(goal, jnp.int32),
+          "success": env.success(final)}
 
 
 @functools.lru_cache(maxsize=8)

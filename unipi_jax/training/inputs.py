@@ -13,7 +13,7 @@ from typing import Any, Optional
 import jax
 import numpy as np
 
-from unipi_jax.data.dataset import DemoDataset
+from unipi_jax.data.dataset import DemoDataset, dataset_vocabulary
 from unipi_jax.text.t5_loader import load_t5_encoder, load_t5_tokenizer
 from unipi_jax.text.tokenizer import Tokenizer
 from unipi_jax.training import batches
@@ -145,7 +145,10 @@ def load_inputs(config, workdir, episodes=None, stored_stride=1):
   train, holdout = _split(arrays, total - config.data.holdout)
   train = {k: v[:n_train] for k, v in train.items()}
   if config.kind != "idm":
-    tokenizer = get_tokenizer(config, workdir, instr_all[:n_train])
+    # a mixed dataset's manifest adds every instruction of its tasks (and of its vocabulary
+    # tasks, e.g. held-out test tasks) to the corpus; single-task datasets have none
+    tokenizer = get_tokenizer(config, workdir,
+                              instr_all[:n_train] + dataset_vocabulary(config.data.dir))
     ids, mask = tokenizer.encode(instructions, config.text.max_len)
     tables = {"text_ids": ids, "text_mask": mask}
     if config.text.encoder == "t5":

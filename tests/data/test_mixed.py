@@ -1,0 +1,145 @@
+"""Mixed-task datasets: two tiny tasks (tests/conftest.py) through the CLI, per-task manifests,
+the task name in every episode, resume, the training loader and tokenizer, clear errors."""
+import json
+import os
+
+import numpy as np
+import pytest
+
+from experiments import generate_data
+from experiments.configs import planner as planner_config
+from unipi_jax.data import dataset, mixed, store
+from unipi_jax.envs import registry, suites
+from unipi_jax.eval.trained import check_instructions
+from unipi_jax.training import inputs as inputs_lib
+
+ARGS = ["--resolution", "12x16", "--batch", "3", "--episodes_per_shard", "2", "--no_progress"]
+
+
+@pytest.fixture(scope="module")
+def mixed_dir(tiny_tasks, tmp_path_factory):
+  out = str(tmp_path_factory.mktemp("mixed") / "data")
+  generate_data.main(["--task", "tiny_turn,tiny_spin", "--vocab_tasks", "tiny_turn_test",
+                      "--episodes", "7", "--out", out, *ARGS])
+  return out
+
+
+def test_manifest_per_task_and_interleaved_shards(mixed_dir):
+  m = store.load_manifest(mixed_dir)
+  assert m["env"] == mixed.MIXED and m["complete"] and m["episodes"] == 7
+  assert m["config"]["tasks"] == ["tiny_turn", "tiny_spin"]
+  assert m["config"]["episodes_per_task"] == {"tiny_turn": 4, "tiny_spin": 3}
+  for task, n in (("tiny_turn", 4), ("tiny_spin", 3)):
+    t = m["tasks"][task]
+    assert t["episodes"] == n and t["success_rate"] == 1.0 and t["split"] == "train"
+    assert t["env_config"]["height"] == 12 and t["env_config"]["episode_length"] == 80
+    sub = store.load_manifest(os.path.join(mixed_dir, "tasks", task))
+    assert sub["complete"] and sub["episodes"] == n and sub["config"]["task"] == task
+  # task 0's shard 0, task 1's shard 0, task 0's shard 1, task 1's shard 1
+  assert [e["file"] for e in m["shards"]] == [
+      "tasks/tiny_turn/shard-00000.npz", "tasks/tiny_spin/shard-00000.npz",
+      "tasks/tiny_turn/shard-00001.npz", "tasks/tiny_spin/shard-00001.npz"]
+  assert m["success_rate"] == 1.0
+  assert "turn the arm left by 5 steps" in m["vocabulary"]     # from --vocab_tasks
+  assert "spin the arm right by 1 steps" in m["vocabulary"]    # every goal of a task's split
+  split = json.load(open(os.path.join(mixed_dir, store.SPLIT)))
+  assert sorted(split["tasks"]) == ["tiny_spin", "tiny_turn"]
+
+
+def test_every_episode_names_its_task_and_reads_like_one_dataset(mixed_dir):
+  ds = dataset.DemoDataset.open(mixed_dir)
+  assert ds.tasks == ["tiny_turn", "tiny_spin"]
+  data = ds.load()
+  assert list(data["task"]) == ["tiny_turn", "tiny_turn", "tiny_spin", "tiny_spin",
+                                "tiny_turn", "tiny_turn", "tiny_spin"]
+  assert data["frames"].shape == (7, 81, 12, 16, 3) and data["instruction"].dtype == "<U64"
+  np.testing.assert_array_equal(data["episode"], [0, 1, 0, 1, 2, 3, 2])
+  for task, text, goal in zip(data["task"], data["instruction"], data["goal"]):
+    assert text == registry.make(task, height=12, width=16).instruction(goal)
+  assert "task" not in dataset.numeric_keys(ds.specs)
+
+
+def test_training_inputs_read_it_and_the_tokenizer_covers_every_task(mixed_dir, tmp_path):
+  c = planner_config.get_config("tiny")
+  c.data.dir, c.data.holdout = mixed_dir, 1
+  inputs = inputs_lib.load_inputs(c, str(tmp_path))
+  assert inputs.num_episodes == 6 and inputs.frame_shape == (12, 16, 3)
+  assert {s.split()[0] for s in inputs.instructions} == {"turn", "spin"}
+  # held-out test-task words come from the manifest's vocabulary, not from demos
+  check_instructions(inputs.tokenizer, ["turn the arm left by 5 steps",
+                                        "spin the arm right by 4 steps"], c.text.max_len)
+
+
+def test_resume_keeps_shards_and_a_different_request_is_refused(mixed_dir):
+  path = os.path.join(mixed_dir, "tasks", "tiny_spin", "shard-00001.npz")
+  mtime = os.path.getmtime(path)
+  generate_data.main(["--task", "tiny_turn,tiny_spin", "--vocab_tasks", "tiny_turn_test",
+                      "--episodes", "7", "--out", mixed_dir, *ARGS])
+  assert os.path.getmtime(path) == mtime
+  with pytest.raises(ValueError, match="holds a different run"):
+    generate_data.main(["--task", "tiny_turn,tiny_spin", "--episodes", "9", "--out", mixed_dir,
+                        *ARGS])
+
+
+def test_bad_task_lists_are_clear_errors_before_anything_runs(tiny_tasks, tmp_path):
+  out = str(tmp_path / "d")
+  with pytest.raises(ValueError, match=r"11 of 11 task\(s\) are not registered.*"
+                                       r"put-block-in-bowl-unseen-colors"):
+    generate_data.main(["--suite", "cliport_train", "--episodes", "22", "--out", out])
+  with pytest.raises(ValueError, match=r"not registered environments: \['nope'\]"):
+    generate_data.main(["--task", "tiny_turn,nope", "--episodes", "4", "--out", out])
+  with pytest.raises(ValueError, match="unknown suite 'cliport'"):
+    suites.lookup("cliport")
+  with pytest.raises(ValueError, match=r"names \['tiny_turn'\] more than once"):
+    suites.resolve("tiny_turn,tiny_turn")
+  with pytest.raises(ValueError, match="no instructions.*'blocks'|'blocks'.*no instructions"):
+    mixed.make_envs("tiny_turn,blocks", (12, 16))
+  envs = {"tiny_turn": registry.make("tiny_turn", height=12, width=16),
+          "tiny_spin": registry.make("tiny_spin", height=12, width=16, episode_length=40)}
+  with pytest.raises(ValueError, match="leaves none for task"):
+    mixed.write_mixed(envs, 1, out)
+  assert not os.path.exists(out)
+  assert mixed.task_episodes(200000, suites.CLIPORT_TRAIN)[suites.CLIPORT_TRAIN[0]] == 18182
+  assert sum(mixed.task_episodes(200000, suites.CLIPORT_TRAIN).values()) == 200000
+
+
+def test_tasks_of_different_episode_lengths_are_refused_before_a_compile(tiny_tasks, tmp_path,
+                                                                         monkeypatch):
+  monkeypatch.setattr(registry, "make", lambda name, **kw: registry.env_class(name)(
+      registry.make_config(name, **kw, **({"episode_length": 40} if name == "tiny_spin" else {}))))
+  with pytest.raises(ValueError, match="'tiny_spin' has episode_length=40"):
+    mixed.make_envs("tiny_turn,tiny_spin", (12, 16))
+
+
+@pytest.mark.slow
+def test_paint_place_beside_another_task(tmp_path):
+  """paint_place and a paint_place subclass of another name and config in one dataset."""
+  from unipi_jax.envs.tasks.paint_place import PaintPlaceEnv
+  from unipi_jax.envs.tasks.paint_place import language as L
+  from unipi_jax.envs.tasks.paint_place.env import PaintPlaceConfig
+  import dataclasses
+
+  @dataclasses.dataclass(frozen=True)
+  class TwoBowls(PaintPlaceConfig):
+    num_blocks: int = 3
+    num_bowls: int = 2
+    split: str = "novel"
+
+  class TwoBowlsEnv(PaintPlaceEnv):
+    config_cls = TwoBowls
+
+  registry.register("paint_place_two_bowls", TwoBowlsEnv)
+  try:
+    out = str(tmp_path / "pp")
+    m = mixed.generate_mixed("paint_place,paint_place_two_bowls", 4, out, (24, 32), seed=4,
+                             batch_size=2, episodes_per_shard=2, progress=False)
+    data = dataset.DemoDataset.open(out).load()
+  finally:
+    registry._REGISTRY.pop("paint_place_two_bowls", None)
+  assert m["tasks"]["paint_place"]["split"] == "seen"
+  assert m["tasks"]["paint_place_two_bowls"]["env_config"]["num_bowls"] == 2
+  assert m["success_rate"] == 1.0 and data["instruction"].dtype == "<U64"
+  novel = {tuple(g) for g in L.make_split().novel}
+  for task, goal, text in zip(data["task"], data["goal"], data["instruction"]):
+    assert text == L.instruction_text(goal)
+    assert (tuple(goal) in novel) == (task == "paint_place_two_bowls")

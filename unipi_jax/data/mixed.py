@@ -1,0 +1,157 @@
+"""Mixed-task datasets: one dataset whose episodes come from several task environments.
+
+Layout of a mixed dataset directory::
+
+  manifest.json          the dataset's manifest (format of `store`): every shard of every
+                         task, interleaved (task 0's shard 0, task 1's shard 0, ..., task 0's
+                         shard 1, ...), "tasks" the per-task summaries, "vocabulary" every
+                         instruction of the tasks' goal tables (and of `vocab_tasks`)
+  split.json             {"tasks": {task: its split.json}}
+  tasks/<task>/          a complete single-task dataset per task (`generate.write_episodes`:
+                         its own manifest with episodes, oracle success rate, env config)
+
+Each task's episodes are generated batched with the task env's own jitted batch
+function (every task has its own MJX model), resumably and atomically like any
+dataset; every episode stores its task name ("task", '<U64'). The top manifest
+is written last (its first version, incomplete, marks the run), so a reader sees
+a mixed dataset only once every task is complete, and `DemoDataset` reads it
+like any other: the shard entries name files under tasks/<task>/.
+
+Episodes are split evenly over the tasks (the first `episodes % len(tasks)`
+tasks get one more); task k's episode i uses fold_in(key(seed), i) in its own
+env, as in a single-task dataset with the same seed.
+"""
+import os
+
+import numpy as np
+
+from unipi_jax import atomic, locks
+from unipi_jax.data import generate, store, writer
+from unipi_jax.envs import suites
+
+TASKS_DIR = "tasks"
+MIXED = "mixed"   # the manifest's "env" of a mixed dataset
+
+
+def task_episodes(episodes, tasks):
+  """{task: episodes}: `episodes` split evenly, the first `episodes % len(tasks)` get one more."""
+  n, extra = divmod(int(episodes), len(tasks))
+  return {t: n + (i < extra) for i, t in enumerate(tasks)}
+
+
+def make_envs(tasks, resolution, split=None):
+  """{task: env} of a task list (suite or names, `suites.resolve`) at `resolution`; ValueError
+  naming a task without demonstrations or whose episode length differs from the first's."""
+  tasks = suites.resolve(tasks)
+  envs = {t: generate.make_env(t, split, resolution) for t in tasks}
+  first = tasks[0]
+  for t, env in envs.items():
+    env.check_demo_length(env.config.episode_length)
+    if env.config.episode_length != envs[first].config.episode_length:
+      raise ValueError(f"task {t!r} has episode_length={env.config.episode_length}, task "
+                       f"{first!r} {envs[first].config.episode_length}; the tasks of one "
+                       "dataset need the same episode length")
+  return envs
+
+
+def vocabulary(envs):
+  """Sorted unique instructions of every goal of each env's split (the tokenizer's corpus
+  beyond the demos: words of tasks without demos, e.g. the held-out test tasks)."""
+  return sorted({env.instruction(g) for env in envs for g in env.goal_table()})
+
+
+def generate_mixed(tasks, episodes, out_dir, resolution=(48, 64), seed=0, *, split=None,
+                   vocab_tasks=(), **kwargs):
+  """Builds the envs of `tasks` (`make_envs`) and writes the mixed dataset (`write_mixed`).
+
+  `vocab_tasks` (a suite or names): tasks whose instructions join the manifest's
+  "vocabulary" without demos (built for their goal tables only).
+  """
+  envs = make_envs(tasks, resolution, split)
+  extra = [generate.make_env(t, None, resolution) for t in suites.resolve(vocab_tasks)] \
+      if vocab_tasks else []
+  return write_mixed(envs, episodes, out_dir, seed, split=split, extra_vocabulary=vocabulary(extra),
+                     **kwargs)
+
+
+def _task_summary(name, m):
+  return {"dir": f"{TASKS_DIR}/{name}", "episodes": m["episodes"], "split": m["split"],
+          "success_rate": m.get("success_rate"), "env_config": m["config"]["env_config"],
+          "num_shards": m["num_shards"]}
+
+
+def write_mixed(envs, episodes, out_dir, seed=0, *, split=None, batch_size=64,
+                episodes_per_shard=1024, overwrite=False, progress=True, compress=True,
+                frame_stride=1, extra_vocabulary=()):
+  """Writes `episodes` demos of the tasks `envs` ({task name: env}) into one dataset.
+
+  Resumable (a rerun continues each task where it stopped) and atomic; `overwrite` starts
+  afresh. `split` None draws each task's goals from its config's split. Returns the
+  manifest (its "tasks" hold each task's episodes, oracle success rate and env config).
+  """
+  tasks = list(envs)
+  if not tasks:
+    raise ValueError("write_mixed: no tasks; expected at least one")
+  counts = task_episodes(episodes, tasks)
+  empty = [t for t, n in counts.items() if n < 1]
+  if empty:
+    raise ValueError(f"episodes={episodes} leaves none for task(s) {empty}; expected at least "
+                     f"{len(tasks)} (one per task)")
+  width = generate.instruction_width(envs.values())
+  vocab = sorted(set(vocabulary(envs.values())) | set(extra_vocabulary))
+  config = {"seed": seed, "tasks": tasks, "episodes_per_task": counts, "compress": compress,
+            "frame_stride": frame_stride, "instruction_width": width, "split": split,
+            "episode_length": envs[tasks[0]].config.episode_length}
+  os.makedirs(out_dir, exist_ok=True)
+  with locks.DirLock(out_dir, "mixed dataset being written"):
+    path = os.path.join(out_dir, store.MANIFEST)
+    if os.path.exists(path) and not overwrite:
+      old = store.load_manifest(out_dir)
+      diff = writer._same_run(old, MIXED, split or "default", config, episodes,
+                              episodes_per_shard)
+      if diff:
+        raise ValueError(f"{out_dir} holds a different run ({diff}, as (found, requested)); "
+                         "use another directory or overwrite it (generate_data --overwrite)")
+      if old.get("complete"):
+        return old
+    start = store.new_manifest(env=MIXED, split=split or "default", config=config,
+                               episodes=episodes, episodes_per_shard=episodes_per_shard, specs=None)
+    atomic.write_json(path, start, sort_keys=True)
+    parts = {}
+    for t in tasks:
+      parts[t] = generate.write_episodes(
+          envs[t], t, split, counts[t], os.path.join(out_dir, TASKS_DIR, t), seed,
+          batch_size=batch_size, episodes_per_shard=episodes_per_shard, overwrite=overwrite,
+          progress=progress, compress=compress, frame_stride=frame_stride, task=t, width=width)
+    manifest = _combine(start, parts, vocab)
+    atomic.write_json(os.path.join(out_dir, store.SPLIT),
+                      {"tasks": {t: store.read_json(os.path.join(out_dir, TASKS_DIR, t, store.SPLIT))
+                                 for t in tasks}})
+    atomic.write_json(path, manifest, sort_keys=True)
+  return manifest
+
+
+def _combine(start, parts, vocab):
+  """The complete top manifest from the tasks' manifests (shards interleaved by round)."""
+  specs = None
+  for t, m in parts.items():
+    if specs is None:
+      specs, first = m["arrays"], t
+    elif m["arrays"] != specs:
+      diff = sorted(k for k in set(specs) | set(m["arrays"]) if specs.get(k) != m["arrays"].get(k))
+      raise store.CorruptDatasetError(f"task {t!r} stores arrays {diff} unlike task {first!r} "
+                                      f"({[m['arrays'].get(k) for k in diff]} vs "
+                                      f"{[specs.get(k) for k in diff]}); the tasks of one dataset "
+                                      "need the same resolution, episode length and frame stride")
+  shards = []
+  for r in range(max(m["num_shards"] for m in parts.values())):
+    for t, m in parts.items():
+      if r < m["num_shards"]:
+        shards.append(dict(m["shards"][r], file=f"{TASKS_DIR}/{t}/{m['shards'][r]['file']}"))
+  total = sum(m["episodes"] for m in parts.values())
+  successes = [e.get("successes") for e in shards]
+  manifest = dict(start, arrays=specs, shards=shards, num_shards=len(shards), complete=True,
+                  tasks={t: _task_summary(t, m) for t, m in parts.items()}, vocabulary=vocab)
+  if all(s is not None for s in successes):
+    manifest["success_rate"] = float(np.sum(successes)) / total
+  return manifest
