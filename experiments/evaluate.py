@@ -4,10 +4,15 @@
 
   python -m experiments.evaluate --pretrained [DIR]     # the shipped weights, on a CPU too
 
+  # a multi-task run on held-out tasks: one harness cell per task, per-task success +- s.e.
+  python -m experiments.evaluate --workdir DIR --episodes N --suite cliport_test
+  python -m experiments.evaluate --workdir DIR --episodes N --tasks a,b [--policy baseline]
+
 DIR is a main-job workdir (see experiments/reproduce.py): DIR/data holds the
 dataset (the environment is rebuilt from its manifest), DIR/{planner,tsr,idm}
 the training runs. Writes DIR/eval_<policy>/{results.json, report.md, *.gif}
-and prints the results table. With --pretrained, DIR is an exported folder
+and prints the results table; with --tasks / --suite, DIR/eval_<policy>/<task>/ per task
+and DIR/eval_<policy>/{results.json, report.md} with the per-task table. With --pretrained, DIR is an exported folder
 (default pretrained/paint_place, see experiments/export_pretrained.py), the
 episodes and sampling settings default to those recorded with the weights, and
 the output goes to runs/pretrained_eval.
@@ -19,6 +24,7 @@ import sys
 
 from experiments.cli import run_main
 from experiments.configs.common import eval_config
+from unipi_jax.envs import suites
 from unipi_jax.eval import policies, pretrained
 
 
@@ -37,6 +43,10 @@ def parse_args(argv):
   p.add_argument("--batch", type=int, default=16, help="scenes per jitted batch")
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--splits", default="seen,novel")
+  p.add_argument("--tasks", default=None, help="evaluate on these tasks (comma-separated "
+                 "registry names or suites), each on its own split, instead of --splits")
+  p.add_argument("--suite", default=None, help="evaluate on the tasks of this suite "
+                 "(unipi_jax.envs.suites, e.g. cliport_test)")
   p.add_argument("--out", default=None, help="output directory (default DIR/eval_<policy>)")
   p.add_argument("--guidance_coarse", "--guidance_weight", dest="guidance_weight", type=float,
                  default=None, help="classifier-free guidance weight w of the coarse planner "
@@ -125,6 +135,16 @@ def main(argv=None):
   e = eval_section(a)
   dirs = {k: getattr(a, f"{k}_dir") for k in ("data", "planner", "tsr", "idm", "policy")
           if getattr(a, f"{k}_dir")}
+  if a.tasks and a.suite:
+    raise ValueError(f"--tasks {a.tasks!r} and --suite {a.suite!r}: give one")
+  if a.tasks or a.suite:
+    results = policies.evaluate_tasks(
+        a.workdir, policies.options_from_config(e), tasks=suites.resolve(a.tasks or a.suite),
+        policy=a.policy, episodes=e.episodes, batch_size=e.batch, seed=e.seed, out_dir=a.out,
+        max_videos=e.videos, dirs=dirs)
+    print(results["markdown_table"])
+    print(json.dumps({"out": results["out_dir"]}))
+    return results
   results = policies.evaluate_workdir(
       a.workdir, policies.options_from_config(e), policy=a.policy, episodes=e.episodes,
       batch_size=e.batch, seed=e.seed, out_dir=a.out, splits=splits, max_videos=e.videos,

@@ -36,8 +36,8 @@ from jax import monitoring
 from experiments import cli
 from experiments.configs import main_job
 from unipi_jax import atomic
-from unipi_jax.data import generate
-from unipi_jax.envs import registry
+from unipi_jax.data import generate, mixed
+from unipi_jax.envs import registry, suites
 from unipi_jax.eval import ladder, policies
 from unipi_jax.eval import report as report_lib
 from unipi_jax.eval import workdir as workdir_lib
@@ -109,8 +109,30 @@ def env_config(c):
   return {k: tuple(v) if isinstance(v, list) else v for k, v in c.env_config.items()}
 
 
+def multitask(c):
+  """True for a multi-task main job: `env` names several tasks or a suite (a mixed dataset),
+  or the evaluation runs on a task list (`eval.tasks`, e.g. the cliport configs)."""
+  return "," in c.env or c.env in suites.SUITES or bool(eval_tasks(c))
+
+
+def eval_tasks(c):
+  """The evaluation's task list (`eval.tasks`: a suite or comma-separated names; "" for the
+  single-task evaluation on seen and novel instructions)."""
+  return c.eval.get("tasks", "") or ""
+
+
 def stage_data(c, workdir, overwrite=False):
   out = os.path.join(workdir, workdir_lib.DATA)
+  if multitask(c):
+    manifest = mixed.generate_mixed(
+        c.env, c.data.episodes, out, c.resolution, c.data.seed, split=c.data.split or None,
+        vocab_tasks=eval_tasks(c), batch_size=c.data.batch, progress=False,
+        compress=c.data.compress, overwrite=overwrite)
+    tasks = {t: {"episodes": m["episodes"], "oracle_success_rate": m["success_rate"]}
+             for t, m in manifest["tasks"].items()}
+    return _record(workdir, "data", {"dir": out, "episodes": manifest["episodes"],
+                                     "oracle_success_rate": manifest.get("success_rate"),
+                                     "tasks": tasks})
   env = generate.make_env(c.env, c.data.split, c.resolution, **env_config(c))
   manifest = generate.write_episodes(env, c.env, c.data.split, c.data.episodes, out, c.data.seed,
                                      batch_size=c.data.batch, progress=False,
@@ -258,10 +280,16 @@ def stage_eval(c, workdir):
   monitoring.register_event_duration_secs_listener(listen)
   options, args = eval_setup(c)
   try:
-    results = policies.evaluate_workdir(workdir, options, max_videos=c.eval.videos, **args)
+    if eval_tasks(c):
+      results = policies.evaluate_tasks(workdir, options, tasks=eval_tasks(c),
+                                        max_videos=c.eval.videos, **args)
+    else:
+      results = policies.evaluate_workdir(workdir, options, max_videos=c.eval.videos, **args)
   finally:
     monitoring.unregister_event_duration_listener(listen)
   results["compile_s_saved_by_cache"] = float(sum(saved))
+  if eval_tasks(c):
+    return results
   if c.eval.closed_replan_every > 0:
     closed_options = dataclasses.replace(options, execution=dataclasses.replace(
         options.execution, replan_every=int(c.eval.closed_replan_every)))
@@ -308,8 +336,10 @@ def write_report(workdir, c, name, stages, seconds, results):
   rel = os.path.relpath(results["out_dir"], workdir)
   videos = {s: [dict(v, file=f"{rel}/{v['file']}") for v in vs]
             for s, vs in results["videos"].items()}
-  settings = {"config": name, "resolution": c.resolution,
-              "demo episodes (seen)": stages["data"]["episodes"],
+  demos = ({f"demo episodes ({t})": f"{v['episodes']} (oracle success {v['oracle_success_rate']})"
+            for t, v in stages["data"]["tasks"].items()} if "tasks" in stages["data"] else
+           {"demo episodes (seen)": stages["data"]["episodes"]})
+  settings = {"config": name, "resolution": c.resolution, **demos,
               "oracle success on the demos": stages["data"]["oracle_success_rate"],
               **{f"{k} updates": (f"{stages[k]['steps']} of {stages[k]['num_steps']} (time budget)"
                                   if not stages[k].get("complete", True) else stages[k]["steps"])
@@ -318,11 +348,14 @@ def write_report(workdir, c, name, stages, seconds, results):
   timing = "Stage wall times (s): " + ", ".join(f"{k} {v:.0f}" for k, v in seconds.items())
   timing += (f"; the evaluation loaded {results['compile_s_saved_by_cache']:.0f} s of compilation "
              "from the persistent cache")
-  tables = {"ours, open loop": results["table"]}
-  if "closed_loop" in results:
-    tables[f"ours, closed loop (replan every {c.eval.closed_replan_every})"] = (
-        results["closed_loop"]["table"])
-  table_md = results["markdown_table"] + "\n\n" + comparison_markdown(tables) + "\n"
+  if "tasks" in results:   # multi-task: the per-task table (experiments.tables --table 2
+    table_md = results["markdown_table"]   # sets it beside the paper's)
+  else:
+    tables = {"ours, open loop": results["table"]}
+    if "closed_loop" in results:
+      tables[f"ours, closed loop (replan every {c.eval.closed_replan_every})"] = (
+          results["closed_loop"]["table"])
+    table_md = results["markdown_table"] + "\n\n" + comparison_markdown(tables) + "\n"
   if results.get("breakdown_markdown"):
     table_md += "\n" + results["breakdown_markdown"]
   rungs = ladder.report_section(workdir)   # DIR/ladder/<rung>.json, when run
@@ -332,7 +365,7 @@ def write_report(workdir, c, name, stages, seconds, results):
   atomic.write_json(os.path.join(workdir, REPORT_JSON), {
       "config_name": name, "config": json.loads(c.to_json()), "stages": stages,
       "seconds": seconds, "eval_compile_s_saved_by_cache": results["compile_s_saved_by_cache"],
-      "results": {k: results[k] for k in ("table", "settings", "episodes", "progress",
+      "results": {k: results[k] for k in ("table", "tasks", "settings", "episodes", "progress",
                                           "closed_loop") if k in results},
       "ladder": ladder.report_lines(workdir)}, allow_nan=False)
   return os.path.join(workdir, REPORT_MD)
@@ -344,7 +377,10 @@ def check_config(c):
   if c.data.xla_flags and not c.parallel_train:
     raise ValueError(f"data.xla_flags={c.data.xla_flags!r} needs parallel_train=true (only then "
                      "does the data stage run in a process of its own)")
-  registry.make_config(c.env, **env_config(c))
+  if multitask(c):
+    check_multitask(c)
+  else:
+    registry.make_config(c.env, **env_config(c))
   if c.eval.ladder:
     ladder.check_rungs(c.eval.ladder)   # an unknown rung fails before any stage runs
   for kind in train_stages(c):
@@ -352,6 +388,27 @@ def check_config(c):
       check_sizes(training_config(c, kind, ""))
     except ValueError as e:
       raise ValueError(f"{e}" if str(e).startswith(f"{kind}.") else f"{kind}.{e}") from None
+
+
+def check_multitask(c):
+  """ValueError naming what a multi-task main job cannot do or an unregistered task (suites
+  name their tasks), before any stage."""
+  train = suites.resolve(c.env)
+  if eval_tasks(c):
+    suites.resolve(eval_tasks(c))
+  if len(c.env_config):
+    raise ValueError(f"env_config={dict(c.env_config)} with env={c.env!r}: a mixed dataset builds "
+                     "each task from its own defaults (at `resolution`); expected env_config={}")
+  for key in ("ladder", "closed_replan_every"):
+    if c.eval[key]:
+      raise ValueError(f"eval.{key}={c.eval[key]!r}: the multi-task evaluation (eval.tasks="
+                       f"{eval_tasks(c)!r}) has no {key}; expected it off")
+  if c.parallel_train and c.eval.precompile:
+    raise ValueError("eval.precompile=True with a multi-task main job: the per-task evaluation "
+                     "programs are not precompiled; expected eval.precompile=False")
+  if c.data.episodes < len(train):
+    raise ValueError(f"data.episodes={c.data.episodes} for {len(train)} training tasks; expected "
+                     "at least one per task")
 
 
 def completed_report(workdir, name, c):

@@ -1,6 +1,7 @@
-"""The paper's comparison tables: Table 1 (baselines) and Table 3 (ablations), one command each.
+"""The paper's comparison tables: Table 1 (baselines), Table 2 (multi-task) and Table 3 (ablations).
 
   python -m experiments.tables --table 1 --workdir runs/tables --config gpu --unipi runs/gpu
+  python -m experiments.tables --table 2 --workdir runs/tables --config cliport_gpu
   python -m experiments.tables --table 3 --workdir runs/tables --config gpu --unipi runs/gpu
   python -m experiments.tables --table 1 --workdir /tmp/tables --config quick     # CPU, tiny
 
@@ -20,7 +21,12 @@ episodes, batch) as UniPi. Table 3, UniPi's ablations: main jobs
   no_frame_condition  the video models do not see the observed frame
   no_consistency      the observed frame at the first frame only, zeros elsewhere
   no_hierarchy        no temporal super-resolution: the planner makes the dense plan
-The UniPi row of both tables is `--unipi DIR`'s report (a finished main job of the
+Table 2, multi-task transfer: a multi-task main-job config (`cliport_quick`,
+`cliport_gpu`: `env` the training suite, `eval.tasks` the held-out tasks); UniPi and
+the four baselines train on the training suite's mixed dataset (WORKDIR/data, or
+the UniPi row's own) and are evaluated by the same harness on every test task (one
+cell per task, `eval.policies.evaluate_tasks`); the columns are the test tasks.
+The UniPi row of every table is `--unipi DIR`'s report (a finished main job of the
 same config), or, without it, a main job trained as a row.
 
 Writes WORKDIR/table<N>.md and .json (our rows with +- s.e. beside the paper's) and
@@ -36,6 +42,7 @@ import time
 from experiments import cli, reproduce
 from experiments.configs import baselines as baseline_configs
 from unipi_jax import atomic
+from unipi_jax.envs import suites
 from unipi_jax.eval import charts, policies
 from unipi_jax.eval import workdir as workdir_lib
 from unipi_jax.training.loop import check_sizes, train_and_evaluate
@@ -67,7 +74,15 @@ ABLATIONS = {
                      "--config.planner.video.stride=4"),
     "unipi": (),
 }
-TABLES = {1: tuple(PAPER_TABLE1), 3: tuple(PAPER_TABLE3)}
+# Paper Table 2 (task completion %, no s.e. given): the three held-out CLIPort tasks.
+PAPER_TABLE2 = {
+    "state_bc": ("State + Transformer BC", 9.8, 21.7, 1.3),
+    "image_bc": ("Image + Transformer BC", 5.3, 5.7, 7.8),
+    "image_tt": ("Image + TT", 4.9, 19.8, 2.3),
+    "diffuser": ("Diffuser", 14.8, 15.9, 10.5),
+    "unipi": ("UniPi", 51.6, 75.5, 45.7),
+}
+TABLES = {1: tuple(PAPER_TABLE1), 2: tuple(PAPER_TABLE2), 3: tuple(PAPER_TABLE3)}
 ROW_JSON = "row.json"
 
 
@@ -89,6 +104,7 @@ def baseline_config(name, main, data_dir):
   variant = "tiny" if main.planner.model.name == "tiny" else "gpu"
   c = cli.parse_config([f"--config={BASELINES_PY}:{name},{variant}"])
   c.data.dir = data_dir
+  c.text.max_len, c.text.vocab_size = main.planner.text.max_len, main.planner.text.vocab_size
   if variant == "tiny":
     like = main.planner if name == "diffuser" else main.idm
     c.train.num_steps, c.train.batch_size = like.train.num_steps, like.train.batch_size
@@ -125,11 +141,28 @@ def _check_row_dir(row_dir, settings):
                        "--workdir")
 
 
-def run_baseline_row(workdir, name, config_name, main, data_dir, time_budget=0.0):
-  """Trains and evaluates baseline `name` in WORKDIR/table1/<name>; returns its row dict."""
-  row_dir = os.path.join(workdir, "table1", name)
+def _evaluate_row(row_dir, main, policy, data_dir=None, out_name=None):
+  """The harness on a row's trained policy: seen/novel (Tables 1, 3) or, with the config's
+  `eval.tasks`, one cell per task (Table 2). Returns (results, row fields)."""
+  options, args = reproduce.eval_setup(main)
+  args["policy"] = policy
+  dirs = {workdir_lib.DATA: data_dir} if data_dir else None
+  out_dir = os.path.join(row_dir, out_name or f"eval_{policy}")
+  if reproduce.eval_tasks(main):
+    results = policies.evaluate_tasks(row_dir, options, tasks=reproduce.eval_tasks(main),
+                                      max_videos=main.eval.videos, dirs=dirs, out_dir=out_dir,
+                                      **args)
+    return results, {"tasks": {t: r["success"] for t, r in results["tasks"].items()}}
+  results = policies.evaluate_workdir(row_dir, options, max_videos=main.eval.videos, dirs=dirs,
+                                      out_dir=out_dir, **args)
+  return results, {"table": results["table"]}
+
+
+def run_baseline_row(workdir, name, config_name, main, data_dir, time_budget=0.0, table=1):
+  """Trains and evaluates baseline `name` in WORKDIR/table<table>/<name>; returns its row dict."""
+  row_dir = os.path.join(workdir, f"table{table}", name)
   config = baseline_config(name, main, data_dir)
-  settings = _row_settings(1, name, config_name, main,
+  settings = _row_settings(table, name, config_name, main,
                            {"train": json.loads(config.to_json())})
   _check_row_dir(row_dir, settings)
   done = _finished(row_dir, settings)
@@ -144,12 +177,8 @@ def run_baseline_row(workdir, name, config_name, main, data_dir, time_budget=0.0
     print(f"[tables] {name}: paused at {steps}/{config.train.num_steps} updates (time budget); "
           "rerun to continue", flush=True)
     return None
-  options, args = reproduce.eval_setup(main)
-  args["policy"] = "baseline"
-  results = policies.evaluate_workdir(
-      row_dir, options, max_videos=main.eval.videos, dirs={workdir_lib.DATA: data_dir},
-      out_dir=os.path.join(row_dir, "eval_baseline"), **args)
-  row = {"settings": settings, "table": results["table"], "updates": steps,
+  _, fields = _evaluate_row(row_dir, main, "baseline", data_dir, "eval_baseline")
+  row = {"settings": settings, **fields, "updates": steps,
          "seconds": time.time() - t0, "results": os.path.join(row_dir, "eval_baseline")}
   atomic.write_json(os.path.join(row_dir, ROW_JSON), row, allow_nan=False)
   return row
@@ -169,7 +198,7 @@ def run_main_job_row(workdir, table, name, config_name, time_budget=0.0, unipi=N
     if report.get("config_name") not in (config_name, f"{config_name}_long"):
       raise ValueError(f"--unipi {unipi} holds a main job of config "
                        f"{report.get('config_name')!r}, not {config_name!r}")
-    return {"table": report["results"]["table"], "source": path}
+    return dict(_report_fields(report), source=path)
   row_dir = os.path.join(workdir, f"table{table}", name)
   overrides = tuple(overrides) + ABLATIONS[name]
   main = reproduce.load_config(config_name, overrides)
@@ -183,10 +212,23 @@ def run_main_job_row(workdir, table, name, config_name, time_budget=0.0, unipi=N
   if report is None:
     return None
   with open(os.path.join(row_dir, reproduce.REPORT_JSON)) as f:
-    table_of_row = json.load(f)["results"]["table"]
-  row = {"settings": settings, "table": table_of_row, "seconds": time.time() - t0}
+    fields = _report_fields(json.load(f))
+  row = {"settings": settings, **fields, "seconds": time.time() - t0}
   atomic.write_json(os.path.join(row_dir, ROW_JSON), row, allow_nan=False)
   return row
+
+
+def _report_fields(report):
+  """A main job's report.json -> the row's results: {"table"} or, multi-task, {"tasks"}."""
+  res = report["results"]
+  if "tasks" in res:
+    return {"tasks": {t: r["success"] for t, r in res["tasks"].items()}}
+  return {"table": res["table"]}
+
+
+def _task_cell(row, task):
+  cell = ((row or {}).get("tasks") or {}).get(task) or {}
+  return cell if cell.get("mean") is not None else None
 
 
 def _cell(table, split, kind):
@@ -198,8 +240,25 @@ def _fmt(cell):
   return f"{cell['mean']:.1f} +- {cell['stderr']:.1f} (n={cell['episodes']})" if cell else "-"
 
 
+def table2_markdown(rows, tasks):
+  """Markdown of Table 2: a paper line and an ours line per row, one column per test task
+  (the paper's number where the task is one of its three, else "-")."""
+  labels = [suites.TASK_LABELS.get(t, t) for t in tasks]
+  lines = ["| model | " + " | ".join(f"{l} (`{t}`)" if l != t else t
+                                     for l, t in zip(labels, tasks)) + " |",
+           "|---" * (len(tasks) + 1) + "|"]
+  for name, row in rows.items():
+    label, *paper = PAPER_TABLE2[name]
+    paper_of = dict(zip(suites.CLIPORT_TEST, paper))
+    lines.append(f"| {label}, paper | " + " | ".join(
+        f"{paper_of[t]:.1f}" if t in paper_of else "-" for t in tasks) + " |")
+    lines.append(f"| {label}, ours | " + " | ".join(_fmt(_task_cell(row, t)) for t in tasks)
+                 + " |")
+  return "\n".join(lines)
+
+
 def table_markdown(table, rows):
-  """Markdown of our rows ({name: row or None}) beside the paper's."""
+  """Markdown of our rows ({name: row or None}) beside the paper's (Tables 1 and 3)."""
   if table == 1:
     head = "| model | " + " | ".join(f"{k.capitalize()} {s}" for s, k in CELLS) + " |"
     lines = [head, "|---" * (len(CELLS) + 1) + "|"]
@@ -220,16 +279,23 @@ def table_markdown(table, rows):
   return "\n".join(lines)
 
 
-def write_table(workdir, table, rows):
-  """WORKDIR/table<N>.md, .json and .png from the rows ({name: row dict or None})."""
-  md = table_markdown(table, rows)
-  cells = CELLS if table == 1 else CELLS[:2]
-  groups = {name: [(_cell(row["table"], s, k)["mean"] / 100 if row and _cell(row["table"], s, k)
-                    else None) for s, k in cells] for name, row in rows.items()}
+def write_table(workdir, table, rows, tasks=()):
+  """WORKDIR/table<N>.md, .json and .png from the rows ({name: row dict or None}); Table 2's
+  columns are `tasks`."""
+  colours = ("blue", "orange", "green", "red", "purple", "brown")
+  if table == 2:
+    md = table2_markdown(rows, tasks)
+    groups = {name: [(_task_cell(row, t)["mean"] / 100 if _task_cell(row, t) else None)
+                     for t in tasks] for name, row in rows.items()}
+    legend = ", ".join(f"{suites.TASK_LABELS.get(t, t)} ({c})" for t, c in zip(tasks, colours))
+  else:
+    md = table_markdown(table, rows)
+    cells = CELLS if table == 1 else CELLS[:2]
+    groups = {name: [(_cell(row["table"], s, k)["mean"] / 100 if row and _cell(row["table"], s, k)
+                      else None) for s, k in cells] for name, row in rows.items()}
+    legend = ", ".join(f"{k} {s} ({c})" for (s, k), c in zip(cells, colours))
   png = f"table{table}.png"
   charts.write_grouped_bar_chart(os.path.join(workdir, png), groups)
-  colours = ("blue", "orange", "green", "red")
-  legend = ", ".join(f"{k} {s} ({c})" for (s, k), c in zip(cells, colours))
   text = (f"# Table {table}: task completion (%, mean +- s.e.)\n\n{md}\n\n"
           f"![one group of bars per row, in table order]({png})\n\nBars: {legend}; a grey stub "
           "is a row not run yet.\n")
@@ -250,25 +316,35 @@ def run(workdir, table, config_name="quick", rows="", unipi=None, data=None, tim
     raise ValueError(f"--time_budget={time_budget}; expected seconds >= 0")
   picked = parse_rows(table, rows)
   main = reproduce.load_config(config_name, overrides)
+  if (table == 2) != bool(reproduce.eval_tasks(main)):
+    raise ValueError(f"--table {table} with --config {config_name} (eval.tasks="
+                     f"{reproduce.eval_tasks(main)!r}): Table 2 needs a multi-task config "
+                     "(cliport_quick, cliport_gpu: env a suite, eval.tasks the test tasks), "
+                     "Tables 1 and 3 a single-task one")
+  tasks = ()
+  if table == 2:
+    reproduce.check_config(main)          # unregistered tasks fail here, naming them
+    tasks = suites.resolve(reproduce.eval_tasks(main))
   if unipi and not os.path.isdir(unipi):
     raise ValueError(f"--unipi {unipi!r} is not a directory")
-  if table == 1:
+  if table in (1, 2):
     for name in picked:
       if name != "unipi":
         baseline_config(name, main, "")   # bad sizes fail here, before any data or compile
   os.makedirs(workdir, exist_ok=True)
   data_dir = data or os.path.join(workdir, workdir_lib.DATA)
-  if table == 1 and not data and any(n != "unipi" for n in picked):
+  if table in (1, 2) and not data and any(n != "unipi" for n in picked):
     reproduce.stage_data(main, workdir)   # resumes / finds the dataset complete
   out = {}
   for name in picked:
     print(f"[tables] table {table}, row {name} ...", flush=True)
-    if table == 1 and name != "unipi":
-      out[name] = run_baseline_row(workdir, name, config_name, main, data_dir, time_budget)
+    if table in (1, 2) and name != "unipi":
+      out[name] = run_baseline_row(workdir, name, config_name, main, data_dir, time_budget,
+                                   table=table)
     else:
       out[name] = run_main_job_row(workdir, table, name, config_name, time_budget, unipi,
                                    overrides)
-  path = write_table(workdir, table, out)
+  path = write_table(workdir, table, out, tasks)
   with open(path) as f:
     print(f.read())
   return path

@@ -23,6 +23,14 @@ updates): it exercises every stage, its success rates are not meaningful.
 three models trained at once in separate processes); "gpu_long" continues it in
 the same workdir with more updates. BUILD.md section 5 has the measurements
 behind these sizes.
+
+"cliport_quick" (CPU) and "cliport_gpu" (one accelerator) are the multi-task
+main jobs of paper Table 2: `env` names the cliport_train suite (one mixed-task
+dataset, `unipi_jax.data.mixed`, episodes split evenly over its 11 tasks, every
+task at its own defaults and `resolution`), and `eval.tasks` the cliport_test
+suite (one harness cell per held-out task; their instructions join the
+tokenizer's corpus). `--config.env=a,b --config.eval.tasks=c` runs the same on
+other tasks.
 """
 import dataclasses
 
@@ -130,7 +138,38 @@ def gpu_long_config():
   return c
 
 
-CONFIGS = {"quick": quick_config, "gpu": gpu_config, "gpu_long": gpu_long_config}
+def _cliport(c):
+  """A main job made multi-task: trains on the cliport_train suite, evaluates on cliport_test."""
+  c.env = "cliport_train"
+  c.env_config = ml_collections.ConfigDict()
+  c.data.split = ""               # each task's own split
+  c.eval.tasks = "cliport_test"
+  c.eval.precompile = False       # one evaluation program per task, compiled at the eval stage
+  for kind in ("planner", "tsr"):
+    c[kind].text.max_len, c[kind].text.vocab_size = 32, 1024   # object names are long
+  return c
+
+
+def cliport_quick_config():
+  """2-core CPU: the quick sizes over the 11 training tasks (2 demos each), 4 scenes per test
+  task; compiles one demo and one evaluation program per task."""
+  c = _cliport(quick_config())
+  c.data.episodes, c.data.batch = 22, 2
+  return c
+
+
+def cliport_gpu_config():
+  """One H100: the gpu sizes, 512 demos per training task (5632 at 48x64, every frame), 200
+  fresh scenes per test task. The 200k-video dataset of the suite is
+  `experiments.generate_data --suite cliport_train` (BUILD.md)."""
+  c = _cliport(gpu_config())
+  c.data.episodes, c.data.batch = 11 * 512, 512
+  c.eval.episodes = 200
+  return c
+
+
+CONFIGS = {"quick": quick_config, "gpu": gpu_config, "gpu_long": gpu_long_config,
+           "cliport_quick": cliport_quick_config, "cliport_gpu": cliport_gpu_config}
 
 
 def get_config(arg=None):

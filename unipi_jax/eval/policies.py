@@ -332,6 +332,10 @@ def evaluate_tasks(workdir: str, options: Options = Options(), *, tasks, policy:
         built.episode_fn, env, os.path.join(out_dir, task), episodes=episodes,
         batch_size=batch_size, seed=seed, encode=built.encode, splits=(None,),
         settings=settings, max_videos=max_videos, title=f"{built.title} ({task})")
-  return harness.write_tasks_report(per_task, out_dir, title=f"{title}: task completion per task",
-                                    settings={"policy": policy, "tasks": list(tasks),
-                                              "episodes_per_task": episodes, "seed": seed})
+  results = harness.write_tasks_report(
+      per_task, out_dir, title=f"{title}: task completion per task",
+      settings={"policy": policy, "tasks": list(tasks), "episodes_per_task": episodes,
+                "seed": seed})
+  results["videos"] = {t: [dict(v, file=f"{t}/{v['file']}") for vs in r["videos"].values()
+                           for v in vs] for t, r in per_task.items()}
+  return results

@@ -1,0 +1,85 @@
+"""Multi-task evaluation: one harness cell per task (the tiny tasks of tests/conftest.py), per-task
+success +- s.e. in results.json / report.md, the fresh-scene seeding of a single-task evaluation,
+and clear errors for unknown tasks and unregistered suites."""
+import json
+import os
+
+import numpy as np
+import pytest
+
+from experiments import evaluate
+from unipi_jax.data import mixed
+from unipi_jax.eval import harness, metrics, policies, rollout
+from unipi_jax.eval import workdir as workdir_lib
+
+
+@pytest.fixture(scope="module")
+def workdir(tiny_tasks, tmp_path_factory):
+  """A workdir whose data/ is a mixed dataset of tiny_turn and tiny_spin at 12x16."""
+  wd = str(tmp_path_factory.mktemp("multitask"))
+  mixed.generate_mixed("tiny_turn,tiny_spin", 6, os.path.join(wd, "data"), (12, 16), 0,
+                       batch_size=3, episodes_per_shard=2, progress=False)  # test_mixed's program
+  return wd
+
+
+@pytest.fixture(scope="module")
+def oracle_results(workdir):
+  return evaluate.main(["--workdir", workdir, "--policy", "oracle", "--episodes", "3",
+                        "--batch", "3", "--tasks", "tiny_turn_test,tiny_spin", "--videos", "1"])
+
+
+def test_one_cell_per_task_with_stderr(workdir, oracle_results):
+  out = os.path.join(workdir, "eval_oracle")
+  res = json.load(open(os.path.join(out, harness.RESULTS_FILE)))
+  assert list(res["tasks"]) == ["tiny_turn_test", "tiny_spin"]
+  for task in res["tasks"]:
+    cell = res["tasks"][task]
+    assert cell["success"] == {"successes": 3, "episodes": 3, "mean": 100.0, "stderr": 0.0,
+                               "bootstrap_stderr": 0.0}
+    assert cell["settings"]["task"] == task and cell["settings"]["resolution"] == "12x16"
+    assert set(cell["table"]["all"]) == {"left", "right", "all"}     # the env's GOAL_KINDS
+    assert cell["progress"]["all"]["success"]["mean"] == 100.0
+    assert os.path.exists(os.path.join(out, task, harness.REPORT_FILE))
+  assert res["tasks"]["tiny_turn_test"]["settings"]["split"] == "test"   # its own split
+  md = open(os.path.join(out, harness.REPORT_FILE)).read()
+  assert "| tiny_turn_test | 100.0 ± 0.0 (n=3) |" in md
+  assert oracle_results["videos"]["tiny_spin"][0]["file"] == "tiny_spin/all_00.gif"
+
+
+def test_same_scenes_as_a_single_task_evaluation(workdir, oracle_results):
+  """Task cells draw their instructions and episode keys as a single split does (seed)."""
+  env = workdir_lib.task_env(os.path.join(workdir, "data"), "tiny_turn_test")
+  assert env.config.height == 12 and env.config.split == "test"
+  drawn = rollout.draw_goals(env, None, 3, 0)                  # --seed 0
+  got = [e["instruction"] for e in json.load(open(os.path.join(
+      workdir, "eval_oracle", "tiny_turn_test", harness.RESULTS_FILE)))["episodes"]["all"]]
+  assert got == [env.instruction(g) for g in drawn]
+  # stratified by kind (left / right): round(1.5) = 2 of kind 0, 1 of kind 1
+  assert sorted(env.goal_kinds(drawn).tolist()) == [0, 0, 1]
+
+
+def test_per_task_rates_and_markdown_by_hand():
+  rates = {"a": metrics.success_rate([True, False, False, True]).to_json(),
+           "b": metrics.success_rate([False]).to_json()}
+  md = harness.tasks_markdown(rates)
+  # p = 0.5, n = 4: sqrt(0.25 / 4) = 0.25 -> 25.0
+  assert "| a | 50.0 ± 25.0 (n=4) |" in md and "| b | 0.0 ± 0.0 (n=1) |" in md
+
+
+def test_bad_task_lists_fail_before_anything_loads(workdir):
+  with pytest.raises(ValueError, match=r"not registered environments: \['nope'\]"):
+    policies.evaluate_tasks(workdir, tasks="tiny_spin,nope", policy="oracle", episodes=1)
+  with pytest.raises(ValueError, match="3 of 3 task.*put-block-in-bowl-seen-colors"):
+    evaluate.main(["--workdir", workdir, "--policy", "oracle", "--episodes", "1",
+                   "--suite", "cliport_test"])
+  with pytest.raises(ValueError, match="policy='replay'"):
+    policies.evaluate_tasks(workdir, tasks="tiny_spin", policy="replay", episodes=1)
+  with pytest.raises(ValueError, match="mixed dataset of tasks"):
+    workdir_lib.env_from_dataset(os.path.join(workdir, "data"))
+  with pytest.raises(ValueError, match="give one"):
+    evaluate.main(["--workdir", workdir, "--episodes", "1", "--tasks", "tiny_spin",
+                   "--suite", "cliport_test"])
+  assert sorted(os.listdir(workdir)) in (["data"], ["data", "eval_oracle"])
+  with pytest.raises(ValueError, match=r"goal row 0 = \[2, 1\]"):
+    workdir_lib.task_env(os.path.join(workdir, "data"), "tiny_spin").check_goals(
+        np.array([[2, 1]], np.int32))
