@@ -1,0 +1,78 @@
+"""Table 2 end to end on the smallest configs: cliport_quick on two tiny training tasks and one
+held-out task (tests/conftest.py); one baseline row and the UniPi row (a multi-task main job)
+train on the mixed dataset and run through the per-task harness; rows resume; errors are clear."""
+import json
+import os
+
+import pytest
+
+from experiments import reproduce, tables
+
+TINY2 = ["--config." + s for s in (
+    "env=tiny_turn,tiny_spin", "eval.tasks=tiny_turn_test",
+    "data.episodes=8", "data.batch=4",
+    "planner.train.num_steps=2", "tsr.train.num_steps=2", "idm.train.num_steps=4",
+    "idm.train.batch_size=16", "planner.data.holdout=2", "idm.data.holdout=2",
+    "eval.episodes=2", "eval.batch=2", "eval.num_steps=2",
+    "eval.tsr_num_steps=2", "eval.videos=1")]
+
+
+@pytest.fixture(scope="module")
+def workdir(tiny_tasks, tmp_path_factory):
+  wd = str(tmp_path_factory.mktemp("table2"))
+  tables.run(wd, 2, "cliport_quick", rows="image_bc,unipi", overrides=TINY2)
+  return wd
+
+
+@pytest.mark.slow
+def test_rows_train_on_the_mixed_data_and_report_per_test_task(workdir):
+  rows = json.load(open(os.path.join(workdir, "table2.json")))
+  assert list(rows) == ["image_bc", "unipi"]
+  for name, row in rows.items():
+    cell = row["tasks"]["tiny_turn_test"]
+    assert cell["episodes"] == 2 and cell["stderr"] is not None
+  assert rows["image_bc"]["updates"] == 4
+  data = json.load(open(os.path.join(workdir, "data", "manifest.json")))
+  assert data["config"]["tasks"] == ["tiny_turn", "tiny_spin"]
+  assert "turn the arm left by 5 steps" in data["vocabulary"]     # the test task's words
+  report = json.load(open(os.path.join(workdir, "table2", "unipi", reproduce.REPORT_JSON)))
+  assert list(report["results"]["tasks"]) == ["tiny_turn_test"]
+  assert report["stages"]["data"]["tasks"]["tiny_spin"]["oracle_success_rate"] == 1.0
+  md = open(os.path.join(workdir, "table2.md")).read()
+  assert "| model | tiny_turn_test |" in md and "| UniPi, paper | - |" in md
+  assert "| Image + Transformer BC, ours | " in md
+  assert os.path.getsize(os.path.join(workdir, "table2.png")) > 0
+
+
+@pytest.mark.slow
+def test_finished_rows_are_reused(workdir):
+  row_json = os.path.join(workdir, "table2", "image_bc", tables.ROW_JSON)
+  before = open(row_json).read()
+  tables.run(workdir, 2, "cliport_quick", rows="image_bc", overrides=TINY2)
+  assert open(row_json).read() == before
+
+
+def test_table2_markdown_puts_the_papers_numbers_beside_ours():
+  cell = {"mean": 50.0, "stderr": 25.0, "episodes": 4}
+  rows = {"unipi": {"tasks": {"put-block-in-bowl-seen-colors": cell}}, "diffuser": None}
+  tasks = ("put-block-in-bowl-seen-colors", "packing-unseen-google-objects-group",
+           "packing-boxes-pairs-unseen-colors")
+  md = tables.table2_markdown(rows, tasks)
+  assert "| UniPi, paper | 51.6 | 75.5 | 45.7 |" in md
+  assert "| UniPi, ours | 50.0 +- 25.0 (n=4) | - | - |" in md
+  assert "| Diffuser, paper | 14.8 | 15.9 | 10.5 |" in md
+  assert md.splitlines()[0].startswith("| model | Place Bowl (`put-block-in-bowl-seen-colors`) |")
+
+
+def test_bad_table2_requests_are_errors(tiny_tasks, tmp_path):
+  with pytest.raises(ValueError, match="Table 2 needs a multi-task config"):
+    tables.run(str(tmp_path), 2, "quick")
+  with pytest.raises(ValueError, match="Tables 1 and 3 a single-task one"):
+    tables.run(str(tmp_path), 1, "cliport_quick")
+  with pytest.raises(ValueError, match=r"11 of 11 task\(s\) are not registered"):
+    tables.run(str(tmp_path), 2, "cliport_quick")
+  with pytest.raises(ValueError, match="eval.ladder='replay'"):
+    tables.run(str(tmp_path), 2, "cliport_quick", overrides=TINY2 + ["--config.eval.ladder=replay"])
+  with pytest.raises(ValueError, match="--rows gail: not rows of table 2"):
+    tables.run(str(tmp_path), 2, "cliport_quick", rows="gail")
+  assert not os.listdir(tmp_path)
