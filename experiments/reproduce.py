@@ -3,6 +3,7 @@
   python -m experiments.reproduce --workdir runs/quickstart            # CPU, "quick"
   python -m experiments.reproduce --workdir runs/gpu --config gpu      # one GPU
   python -m experiments.reproduce --workdir DIR --config.planner.train.num_steps=500
+  python -m experiments.reproduce --workdir runs/cliport --config cliport_gpu   # Table 2's UniPi
 
 The config is experiments/configs/main_job.py (`--config NAME` names one of its
 configs, or `--config=path.py[:arg]` another file); `--config.KEY=VALUE`
@@ -10,12 +11,14 @@ overrides any of its keys, parsed by ml_collections as experiments.train does.
 
 Stages (each resumable; rerunning the command continues where it stopped):
   1. data      oracle demonstrations of the seen instructions   -> DIR/data
+               (`env` a suite or "a,b": one mixed-task dataset, unipi_jax.data.mixed)
   2. planner   coarse first-frame + text video diffusion         -> DIR/planner
      tsr       temporal super-resolution                         -> DIR/tsr
      idm       inverse dynamics on frame pairs 4 steps apart     -> DIR/idm
      (eval_compile, with parallel_train: the evaluation program compiled from
       parameter shapes into the persistent cache while the models train)
   3. eval      open-loop UniPi on fresh scenes, seen and novel   -> DIR/eval_unipi
+               (multi-task configs, `eval.tasks`: one cell per test task, DIR/eval_unipi/<task>)
   4. report    DIR/report.md (+ report.json), plan/rollout GIFs
 """
 import argparse

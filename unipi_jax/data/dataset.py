@@ -28,8 +28,8 @@ class DemoDataset:
     self.split = split
     self.episodes = manifest["episodes"]
     self.specs = manifest["arrays"]
-    self.tasks = list((manifest.get("config") or {}).get("tasks") or [manifest.get("env")]) \
-        if manifest.get("tasks") else [manifest.get("env")]
+    self.tasks = (list(manifest["config"]["tasks"]) if manifest.get("tasks")
+                  else [manifest.get("env")])
 
   @classmethod
   def open(cls, directory, verify=True):

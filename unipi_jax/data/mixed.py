@@ -107,7 +107,7 @@ def write_mixed(envs, episodes, out_dir, seed=0, *, split=None, batch_size=64,
     path = os.path.join(out_dir, store.MANIFEST)
     if os.path.exists(path) and not overwrite:
       old = store.load_manifest(out_dir)
-      diff = writer._same_run(old, MIXED, split or "default", config, episodes,
+      diff = writer.run_differences(old, MIXED, split or "default", config, episodes,
                               episodes_per_shard)
       if diff:
         raise ValueError(f"{out_dir} holds a different run ({diff}, as (found, requested)); "

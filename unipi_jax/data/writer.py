@@ -13,7 +13,8 @@ from unipi_jax import atomic, locks
 from unipi_jax.data import store
 
 
-def _same_run(m, env, split, config, episodes, episodes_per_shard):
+def run_differences(m, env, split, config, episodes, episodes_per_shard):
+  """{key: (found, requested)} where manifest `m` differs from the requested run ({}: same)."""
   want = {"env": env, "split": split, "config": config, "episodes": episodes,
           "episodes_per_shard": episodes_per_shard}
   return {k: (m.get(k), v) for k, v in want.items() if m.get(k) != v}
@@ -92,7 +93,7 @@ def _start_manifest(out_dir, env, split, config, episodes, episodes_per_shard, o
   path = os.path.join(out_dir, store.MANIFEST)
   if os.path.exists(path) and not overwrite:
     m = store.load_manifest(out_dir)
-    diff = _same_run(m, env, split, config, episodes, episodes_per_shard)
+    diff = run_differences(m, env, split, config, episodes, episodes_per_shard)
     if diff:
       raise ValueError(f"{out_dir} holds a different run ({diff}, as (found, requested)); "
                        "use another directory or overwrite it (generate_data --overwrite)")
