@@ -6,7 +6,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from unipi_jax.data import store
-from unipi_jax.envs.tasks.paint_place import language
 
 
 class DemoDataset:
@@ -15,9 +14,12 @@ class DemoDataset:
   Attributes:
     directory: the dataset directory.
     manifest: the parsed manifest.json.
-    split: the language ``Split`` stored beside the data (split.json).
+    split: the instruction split stored beside the data (split.json, as JSON: the env's
+      `split_info()`; for a mixed dataset {"tasks": {task: split_info}}).
     episodes: number of episodes.
     specs: per-episode {name: {"shape", "dtype"}} of every stored array.
+    tasks: the task names of a mixed dataset (`data.mixed`), in generation order; for a
+      single-task dataset the one env name.
   """
 
   def __init__(self, directory, manifest, split):
@@ -26,6 +28,8 @@ class DemoDataset:
     self.split = split
     self.episodes = manifest["episodes"]
     self.specs = manifest["arrays"]
+    self.tasks = (list(manifest["config"]["tasks"]) if manifest.get("tasks")
+                  else [manifest.get("env")])
 
   @classmethod
   def open(cls, directory, verify=True):
@@ -44,7 +48,11 @@ class DemoDataset:
     split_path = os.path.join(directory, store.SPLIT)
     if not os.path.exists(split_path):
       raise store.CorruptDatasetError(f"{directory} has no {store.SPLIT}")
-    return cls(directory, m, language.load_split(split_path))
+    try:
+      split = store.read_json(split_path)
+    except ValueError as e:
+      raise store.CorruptDatasetError(f"{split_path} is not valid JSON: {e}") from e
+    return cls(directory, m, split)
 
   def __len__(self):
     return self.episodes
@@ -87,6 +95,14 @@ class DemoDataset:
     """The dataset as a dict of jax arrays in device memory (see ``load_to_device``)."""
     data = self.load(keys or numeric_keys(self.specs), frame_stride)
     return {k: jax.device_put(v, sharding) for k, v in data.items()}
+
+
+def dataset_vocabulary(directory):
+  """The "vocabulary" instructions of a mixed dataset's manifest (`data.mixed`: every
+  instruction of its tasks' goal tables); [] for a single-task dataset or no directory."""
+  if not directory or not os.path.exists(os.path.join(directory, store.MANIFEST)):
+    return []
+  return list(store.load_manifest(directory).get("vocabulary") or [])
 
 
 def numeric_keys(specs):
