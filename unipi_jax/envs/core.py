@@ -10,8 +10,11 @@ One control step (`Env.step`) = `substeps` MJX physics steps in `lax.scan`
      within `suction_reach` of the tool tip; it snaps centred under the tip
      (top face at the tip, yaw relative to the tool kept), so a plan-level tip
      error of a centimetre or two still grasps and the block is carried centred;
+     "surface" and "top face" are those of each block's own bounding box
+     (`scene.SceneInfo.block_extents`: the cube for uniform blocks, the
+     ObjectShape's extents for heterogeneous objects);
   3. a held block's qpos is overwritten from the tool pose (zero qvel), so it
-     follows the tool exactly (its centre is kept >= block_half above the
+     follows the tool exactly (its centre is kept >= its half height above the
      table, so a tool pushing down does not bury it);
   4. `mjx.step`.
 After the scan the arm and held block are written once more and
@@ -159,6 +162,9 @@ class Env:
     self._arm_v = np.asarray(s.arm_qvel_adr)
     self._bq = np.asarray(s.block_qpos_adr)[:, None] + np.arange(7)[None]
     self._bv = np.asarray(s.block_qvel_adr)[:, None] + np.arange(6)[None]
+    self._half = np.asarray(s.block_extents, np.float32).reshape(-1, 3)  # [N, 3] bounding boxes
+    self._part_geom = np.asarray([g for gs in s.block_geoms for g in gs], int)
+    self._part_owner = np.asarray([i for i, gs in enumerate(s.block_geoms) for _ in gs], int)
 
   # ---- reset --------------------------------------------------------------
 
@@ -184,18 +190,24 @@ class Env:
     c = self.config
     n, m = c.num_blocks, c.num_bowls
     box_r = float(np.hypot(c.box_inner_half[0], c.box_inner_half[1])) + 2 * c.box_wall_half[0]
-    radii = ([box_r] if c.with_box else []) + [c.bowl_radius] * m + [np.sqrt(2) * c.block_half] * n
+    radii = ([box_r] if c.with_box else []) + [c.bowl_radius] * m + self.block_radii()
     k_pos, k_yaw = jax.random.split(rng)
     xy = sample_positions(k_pos, jnp.asarray(radii, jnp.float32), c.region_lo, c.region_hi,
                           c.placement_attempts, c.placement_margin)
     yaw = jax.random.uniform(k_yaw, (len(radii),), minval=-np.pi, maxval=np.pi)
     o = 1 if c.with_box else 0
     z = lambda k, h: jnp.concatenate([xy[k], jnp.full((k.stop - k.start, 1), h)], axis=1)
-    return {"block_pos": z(slice(o + m, o + m + n), c.block_half),
+    blocks = slice(o + m, o + m + n)
+    return {"block_pos": jnp.concatenate([xy[blocks], jnp.asarray(self._half[:, 2:])], axis=1),
             "block_yaw": yaw[o + m:],
             "bowl_pos": z(slice(o, o + m), c.bowl_half_height),
             "box_pos": jnp.concatenate([xy[0], jnp.zeros(1)]) if c.with_box else jnp.zeros(3),
             "box_yaw": yaw[0]}
+
+  def block_radii(self):
+    """Footprint radius of each block for the layout sampler: its bounding box's half diagonal."""
+    return [float(np.sqrt(2) * hx) if hx == hy else float(np.hypot(hx, hy))
+            for hx, hy, _ in self.scene.block_extents]
 
   def apply_layout(self, state, layout):
     """Writes a layout into the state; inactive blocks (state.block_active) are parked."""
@@ -211,9 +223,9 @@ class Env:
     if s.box_mocap >= 0:
       mpos = mpos.at[s.box_mocap].set(layout["box_pos"])
       mquat = mquat.at[s.box_mocap].set(yaw_quat(layout["box_yaw"]))
-    alpha = state.geom_rgba[np.asarray(s.block_geom, int), 3]
-    rgba = state.geom_rgba.at[np.asarray(s.block_geom, int), 3].set(
-        jnp.where(state.block_active, jnp.maximum(alpha, 1.0), 0.0))
+    alpha = state.geom_rgba[self._part_geom, 3]
+    rgba = state.geom_rgba.at[self._part_geom, 3].set(
+        jnp.where(state.block_active[self._part_owner], jnp.maximum(alpha, 1.0), 0.0))
     d = d.replace(qpos=qpos, qvel=jnp.zeros_like(d.qvel), mocap_pos=mpos, mocap_quat=mquat)
     return state.replace(data=d, geom_rgba=rgba)
 
@@ -252,14 +264,15 @@ class Env:
     blocks = qpos[self._bq]
     cand, dist = self._nearest_block(blocks, tip, active)
     grab = suction & (att < 0) & (dist <= self.config.suction_reach)
-    # snap: the block's centre one half edge below the tip (world -z), its yaw kept
-    rel_pos = rot.T @ jnp.asarray([0.0, 0.0, -self.config.block_half], jnp.float32)
+    half_z = jnp.asarray(self._half[:, 2])
+    # snap: the block's centre one half height below the tip (world -z), its yaw kept
+    rel_pos = rot.T @ jnp.stack([jnp.float32(0.0), jnp.float32(0.0), -half_z[cand]])
     rel_quat = quat_mul(mat_to_quat(rot.T), blocks[cand, 3:])
     att = jnp.where(grab, cand, att)
     apos = jnp.where(grab, rel_pos, apos)
     aquat = jnp.where(grab, rel_quat, aquat)
     held_pos = tip + rot @ apos
-    held_pos = held_pos.at[2].max(self.config.block_half)  # the table stops a pushed-down block
+    held_pos = held_pos.at[2].max(half_z[jnp.maximum(att, 0)])  # the table stops a pushed-down block
     held = jnp.concatenate([held_pos, quat_mul(mat_to_quat(rot), aquat)])
     idx = jnp.maximum(att, 0)
     on = att >= 0
@@ -269,8 +282,8 @@ class Env:
     return data.replace(qpos=qpos, qvel=qvel), att, apos, aquat
 
   def _nearest_block(self, blocks, tip, active):
-    """(index, distance from tip to the block's surface) of the closest active block."""
-    h = self.config.block_half
+    """(index, distance from tip to the block's bounding-box surface) of the closest active block."""
+    h = jnp.asarray(self._half)
     rots = jax.vmap(quat_to_mat)(blocks[:, 3:])
     local = jnp.einsum("nji,nj->ni", rots, tip[None] - blocks[:, :3])
     dist = jnp.where(active, jnp.linalg.norm(local - jnp.clip(local, -h, h), axis=1), jnp.inf)
@@ -328,6 +341,10 @@ class Env:
   def tool_pose(self, state):
     """(pos float[3], rot float[3, 3]) of the suction tip (unbatched state; vmap for batches)."""
     return robot.fk(self.arm_qpos(state))
+
+  def block_extents(self):
+    """float32[N, 3] bounding-box half extents of the blocks (static numpy)."""
+    return self._half
 
   def block_pos(self, state):
     """float[..., N, 3] block centres (works on batched states)."""

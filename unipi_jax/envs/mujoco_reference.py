@@ -29,7 +29,7 @@ def mujoco_step(env, m, d, action, attached=-1, attach_pos=None, attach_quat=Non
       tip, rot = robot.fk_np(q)
       adr, vadr = s.block_qpos_adr[attached], s.block_qvel_adr[attached]
       d.qpos[adr:adr + 3] = tip + rot @ np.asarray(attach_pos)
-      d.qpos[adr + 2] = max(d.qpos[adr + 2], c.block_half)
+      d.qpos[adr + 2] = max(d.qpos[adr + 2], s.block_extents[attached][2])
       quat = np.zeros(4)
       mujoco.mju_mat2Quat(quat, rot.ravel())
       mujoco.mju_mulQuat(quat, quat, np.asarray(attach_quat, np.float64))

@@ -58,16 +58,17 @@ def unproject_to_table(cfg, col, row, height, width, z=0.0):
   return pos + t[..., None] * d
 
 
-def _block_centres(cfg, n):
+def _block_centres(cfg, n, half=None):
   """Grid of n x n block centres over where a block can stand: the workspace shrunk by the
-  block's footprint radius (sqrt(2) * block_half, as `Env.sample_layout` places it)."""
-  r = np.sqrt(2.0) * cfg.block_half
+  block's footprint radius (sqrt(2) * block_half, or the half diagonal of `half`, as
+  `Env.sample_layout` places it)."""
+  r = np.sqrt(2.0) * cfg.block_half if half is None else float(np.hypot(half[0], half[1]))
   lo, hi = np.asarray(cfg.region_lo) + r, np.asarray(cfg.region_hi) - r
   gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n), indexing="ij")
   return np.stack([gx.ravel(), gy.ravel()], axis=1)
 
 
-def block_footprint_px(cfg, height, width, grid=9, yaws=7):
+def block_footprint_px(cfg, height, width, grid=9, yaws=7, half=None):
   """Smallest projected width (px) and area (px^2) of a resting block over the workspace.
 
   Every block centre of a grid x grid lattice over where blocks can stand, at `yaws` yaw angles
@@ -75,15 +76,18 @@ def block_footprint_px(cfg, height, width, grid=9, yaws=7):
   outside the frame is not seen) and their convex hull measured; width is the minimum over
   directions of the hull's extent (for an unrotated square seen straight down, its side).
 
+  `half` (hx, hy, hz) measures an object's bounding box instead of the cube of block_half (the
+  hull of a non-convex object's box over-estimates its pixels; rendered scenes measure those).
+
   Returns:
     dict: min_width_px, min_area_px, worst_xy (the centre with the smallest width).
   """
-  h = cfg.block_half
-  corners = np.array([[sx, sy, sz] for sx in (-h, h) for sy in (-h, h) for sz in (0.0, 2 * h)])
+  hx, hy, hz = (cfg.block_half,) * 3 if half is None else half
+  corners = np.array([[sx, sy, sz] for sx in (-hx, hx) for sy in (-hy, hy) for sz in (0.0, 2 * hz)])
   dirs = np.linspace(0.0, np.pi, 36, endpoint=False)
   dirs = np.stack([np.cos(dirs), np.sin(dirs)], axis=1)
   best_w, best_a, worst = np.inf, np.inf, None
-  for xy in _block_centres(cfg, grid):
+  for xy in _block_centres(cfg, grid, half):
     for yaw in np.linspace(0.0, np.pi / 2, yaws, endpoint=False):
       c, s = np.cos(yaw), np.sin(yaw)
       rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
@@ -193,12 +197,21 @@ def check_block_floor(cfg, height, width, min_block_px):
   if min_block_px <= 0:
     return
   need = min_block_px * height / STANDARD_HEIGHT
-  fp = block_footprint_px(cfg, height, width, grid=5, yaws=4)
+  objects = getattr(cfg, "objects", ())
+  checks = {None: f"block_half={cfg.block_half}"} if not objects else {}
+  for o in objects:  # one check per distinct bounding box
+    checks.setdefault(o.extents, f"object {o.name!r}, extents {tuple(round(v, 4) for v in o.extents)}")
+  for half, what in checks.items():
+    _check_one(cfg, height, width, need, min_block_px, half, what)
+
+
+def _check_one(cfg, height, width, need, min_block_px, half, what):
+  fp = block_footprint_px(cfg, height, width, grid=5, yaws=4, half=half)
   if fp["min_width_px"] < need or fp["min_area_px"] < need * need:
     raise ValueError(
         f"at height x width = {height}x{width} with camera_pos={tuple(cfg.camera_pos)}, "
         f"camera_target={tuple(cfg.camera_target)}, camera_fovy={cfg.camera_fovy}, a block "
-        f"(block_half={cfg.block_half}) near xy={fp['worst_xy']} is {fp['min_width_px']:.2f} px across "
+        f"({what}) near xy={fp['worst_xy']} is {fp['min_width_px']:.2f} px across "
         f"and {fp['min_area_px']:.1f} px^2 (parts outside the frame not counted); the floor is "
         f"{need:.2f} px across and {need * need:.1f} px^2 (min_block_px={min_block_px} at "
         f"{STANDARD_HEIGHT} rows, scaled by height/{STANDARD_HEIGHT}); set min_block_px=0 to skip")
