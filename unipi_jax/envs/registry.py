@@ -9,8 +9,14 @@ import dataclasses
 
 from unipi_jax.envs import core
 from unipi_jax.envs.tasks.paint_place import PaintPlaceEnv
+from unipi_jax.envs.tasks.put_block_in_bowl import PutBlockInBowlSeenColours, PutBlockInBowlUnseenColours
 
-BUILTIN = {"blocks": core.Env, "paint_place": PaintPlaceEnv}
+BUILTIN = {
+    "blocks": core.Env, "paint_place": PaintPlaceEnv,
+    # the CLIPort suite (paper Table 2), under CLIPort's task names
+    "put-block-in-bowl-seen-colors": PutBlockInBowlSeenColours,
+    "put-block-in-bowl-unseen-colors": PutBlockInBowlUnseenColours,
+}
 _REGISTRY = dict(BUILTIN)
 
 
