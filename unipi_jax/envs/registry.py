@@ -9,6 +9,10 @@ import dataclasses
 
 from unipi_jax.envs import core
 from unipi_jax.envs.tasks.paint_place import PaintPlaceEnv
+from unipi_jax.envs.tasks.packing_boxes_pairs import (PackingBoxesPairsSeenColours,
+                                                      PackingBoxesPairsUnseenColours)
+from unipi_jax.envs.tasks.packing_objects import (PackingSeenObjectsGroup, PackingSeenObjectsSeq,
+                                                  PackingUnseenObjectsGroup, PackingUnseenObjectsSeq)
 from unipi_jax.envs.tasks.put_block_in_bowl import PutBlockInBowlSeenColours, PutBlockInBowlUnseenColours
 
 BUILTIN = {
@@ -16,6 +20,12 @@ BUILTIN = {
     # the CLIPort suite (paper Table 2), under CLIPort's task names
     "put-block-in-bowl-seen-colors": PutBlockInBowlSeenColours,
     "put-block-in-bowl-unseen-colors": PutBlockInBowlUnseenColours,
+    "packing-boxes-pairs-seen-colors": PackingBoxesPairsSeenColours,
+    "packing-boxes-pairs-unseen-colors": PackingBoxesPairsUnseenColours,
+    "packing-seen-google-objects-seq": PackingSeenObjectsSeq,
+    "packing-unseen-google-objects-seq": PackingUnseenObjectsSeq,
+    "packing-seen-google-objects-group": PackingSeenObjectsGroup,
+    "packing-unseen-google-objects-group": PackingUnseenObjectsGroup,
 }
 _REGISTRY = dict(BUILTIN)
 
