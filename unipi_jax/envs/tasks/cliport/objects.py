@@ -64,7 +64,7 @@ _PARTS = {
     "wooden block": [_box(0.032, 0.022, c=(190, 140, 80))],
     "red cube": [_box(0.022, 0.022, c=RED)],
     "blue cylinder": [_cyl(0.024, c=BLUE)],
-    "yellow ball": [_sphere(H, c=YELLOW)],
+    "yellow egg": [_ellipsoid(0.03, 0.024, c=YELLOW)],
     "green capsule": [_capsule_x(H, 0.018, c=GREEN)],
     "orange l block": [_box(0.012, 0.032, x=-0.02, c=ORANGE), _box(0.02, 0.012, x=0.012, y=-0.02, c=ORANGE)],
     "purple t block": [_box(0.034, 0.012, y=0.02, c=PURPLE), _box(0.012, 0.02, y=-0.012, c=PURPLE)],
