@@ -15,7 +15,7 @@ import numpy as np
 from unipi_jax.envs import registry
 
 
-def oracle_success(env, episodes, batch, seed=0):
+def oracle_success(env, episodes, batch, seed=0, log=False):
   """dict: episodes, successes, rate, seconds (the first batch includes the compile)."""
   length = env.config.episode_length
   env.check_demo_length(length)
@@ -31,6 +31,9 @@ def oracle_success(env, episodes, batch, seed=0):
     idx = np.arange(start, start + batch)
     keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(idx)
     ok.append(np.asarray(fn(keys, env.demo_goals(seed, idx)))[:episodes - start])
+    if log:
+      print(f"  {env.config.split} episodes {start + len(ok[-1])}/{episodes}: "
+            f"{int(sum(o.sum() for o in ok))} solved, {time.time() - t0:.0f} s", flush=True)
   ok = np.concatenate(ok)
   return {"episodes": int(ok.size), "successes": int(ok.sum()), "rate": float(ok.mean()),
           "seconds": round(time.time() - t0, 1), "failed": np.flatnonzero(~ok).tolist()[:20]}
@@ -46,7 +49,7 @@ def main():
   a = p.parse_args()
   for name in a.task:
     env = registry.make(name, **({"split": a.split} if a.split else {}))
-    row = oracle_success(env, a.episodes, a.batch, a.seed)
+    row = oracle_success(env, a.episodes, a.batch, a.seed, log=True)
     print(json.dumps({"task": name, "split": env.config.split, **row}), flush=True)
 
 
