@@ -17,6 +17,8 @@ import json
 import os
 import sys
 
+import numpy as np
+
 from experiments.cli import run_main
 from unipi_jax.data import dataset, generate, mixed, preview
 
@@ -50,14 +52,27 @@ def parse_args(argv):
 
 
 def write_preview(out_dir, k, path):
+  """A GIF of `k` episodes: the first shard's first `k`; for a mixed dataset, the first
+  episode of each of the first `k` tasks (its first shards are one per task), captioned
+  with the task name and instruction."""
   ds = dataset.DemoDataset.open(out_dir)
-  shard = ds.shard(0, ["frames", "instruction", "success"])
-  k = min(k, shard["frames"].shape[0])
+  keys = ["frames", "instruction", "success"]
+  tasks = list(ds.manifest["config"].get("tasks") or ()) if ds.manifest.get("tasks") else []
+  scale = 3 if tasks else 2   # room for the task name in the caption
+  if tasks:
+    shards = [ds.shard(i, keys) for i in range(min(k, len(tasks)))]
+    frames = np.stack([s["frames"][0] for s in shards])
+    captions = [f"{t}: {s['instruction'][0]}" for t, s in zip(tasks, shards)]
+    success = np.array([s["success"][0] for s in shards])
+  else:
+    shard = ds.shard(0, keys)
+    k = min(k, shard["frames"].shape[0])
+    frames, captions, success = shard["frames"][:k], list(shard["instruction"][:k]), shard["success"][:k]
+  k = len(captions)
   stored_every_step = ds.manifest["config"].get("frame_stride", 1) == 1
-  return preview.write_gif(path, shard["frames"][:k], list(shard["instruction"][:k]),
-                           columns=min(k, 4), scale=2, fps=12 if stored_every_step else 5,
-                           frame_stride=2 if stored_every_step else 1,
-                           success=shard["success"][:k])
+  return preview.write_gif(path, frames, captions, columns=min(k, 4), scale=scale,
+                           fps=12 if stored_every_step else 5,
+                           frame_stride=2 if stored_every_step else 1, success=success)
 
 
 def main(argv=None):

@@ -83,9 +83,9 @@ def test_resume_keeps_shards_and_a_different_request_is_refused(mixed_dir):
 
 def test_bad_task_lists_are_clear_errors_before_anything_runs(tiny_tasks, tmp_path):
   out = str(tmp_path / "d")
-  with pytest.raises(ValueError, match=r"11 of 11 task\(s\) are not registered.*"
-                                       r"put-block-in-bowl-unseen-colors"):
-    generate_data.main(["--suite", "cliport_train", "--episodes", "22", "--out", out])
+  with pytest.raises(ValueError, match=r"1 of 12 task\(s\) are not registered.*\['nope'\]"):
+    generate_data.main(["--task", "cliport_train,nope", "--episodes", "24", "--out", out])
+  assert suites.resolve("cliport_train") == suites.CLIPORT_TRAIN   # every suite task is registered
   with pytest.raises(ValueError, match=r"not registered environments: \['nope'\]"):
     generate_data.main(["--task", "tiny_turn,nope", "--episodes", "4", "--out", out])
   with pytest.raises(ValueError, match="unknown suite 'cliport'"):
@@ -143,3 +143,13 @@ def test_paint_place_beside_another_task(tmp_path):
   for task, goal, text in zip(data["task"], data["goal"], data["instruction"]):
     assert text == L.instruction_text(goal)
     assert (tuple(goal) in novel) == (task == "paint_place_two_bowls")
+
+
+def test_preview_shows_the_first_episode_of_each_task(mixed_dir, tmp_path):
+  path = generate_data.write_preview(mixed_dir, 5, str(tmp_path / "p.gif"))
+  import imageio.v2 as imageio
+  frames = imageio.mimread(path)
+  # 2 tasks in one row of 2 tiles, 16 px wide at scale 3 with a 2 px white border each;
+  # 81 frames shown every 2nd -> 41
+  assert len(frames) == 41 and frames[0].shape[1] == 2 * (16 * 3 + 4)
+  assert frames[0].shape[0] == 12 * 3 + (11 * 4 + 4) + 4   # the tile, its 4-line caption, border

@@ -7,7 +7,7 @@ from PIL import Image, ImageDraw, ImageFont
 
 from unipi_jax import atomic
 
-_CAPTION_LINES = 3
+_CAPTION_LINES = 4
 
 
 def _caption(text, width):
