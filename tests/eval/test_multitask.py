@@ -83,3 +83,11 @@ def test_bad_task_lists_fail_before_anything_loads(workdir):
   with pytest.raises(ValueError, match=r"goal row 0 = \[2, 1\]"):
     workdir_lib.task_env(os.path.join(workdir, "data"), "tiny_spin").check_goals(
         np.array([[2, 1]], np.int32))
+
+
+def test_held_out_cliport_tasks_are_evaluated_on_their_test_mode(tmp_path):
+  manifest = {"env": "mixed", "config": {}, "arrays": {"frames": {"shape": [81, 24, 32, 3]}},
+              "tasks": {"tiny_turn": {"env_config": {}}}}
+  (tmp_path / "manifest.json").write_text(json.dumps(manifest))
+  env = workdir_lib.task_env(str(tmp_path), "put-block-in-bowl-seen-colors")
+  assert (env.config.split, env.config.height, env.config.width) == ("test", 24, 32)

@@ -305,6 +305,9 @@ class Env:
 
   GOAL_KINDS = ("all",)
   PROGRESS_STAGES = ()
+  # the instruction split a task is evaluated on when a run did not train on it (None: the
+  # config's own split); CLIPort tasks are scored on their "test" mode, as CLIPort does
+  EVAL_SPLIT = None
 
   def task_reset(self, rng, state):
     """Task hook at reset, before forward kinematics: may set block_active, task, rgba."""

@@ -44,13 +44,17 @@ def env_from_dataset(data_dir: str):
 def task_env(data_dir: str, task: str):
   """Environment `task` for a run trained on the dataset `data_dir`: the config the dataset
   recorded for it when it holds the task, else the task's defaults at the dataset's
-  resolution (frames' height and width)."""
+  resolution (frames' height and width); either way on the task's `EVAL_SPLIT` where it
+  names one (CLIPort tasks: their "test" mode)."""
   manifest = store.read_json(os.path.join(data_dir, store.MANIFEST))
   tasks = manifest.get("tasks") or {manifest["env"]: {"env_config": manifest["config"]["env_config"]}}
   if task in tasks:
-    return registry.make(task, **_env_config(tasks[task]["env_config"]))
-  h, w = manifest["arrays"]["frames"]["shape"][1:3]
-  return registry.make(task, height=h, width=w)
+    fields = _env_config(tasks[task]["env_config"])
+  else:
+    h, w = manifest["arrays"]["frames"]["shape"][1:3]
+    fields = {"height": h, "width": w}
+  split = registry.env_class(task).EVAL_SPLIT
+  return registry.make(task, **dict(fields, **({"split": split} if split else {})))
 
 
 def manifest_text(data_dir: str) -> str:

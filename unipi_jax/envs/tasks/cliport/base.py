@@ -123,6 +123,7 @@ class CliportEnv(core.Env):
   """Base of the CLIPort tasks (see the module docstring); subclasses fill in the task."""
   config_cls = CliportConfig
   GOAL_KINDS = ("all",)
+  EVAL_SPLIT = "test"
   PROGRESS_STAGES = PROGRESS_STAGES
   goal_size = 0
 
