@@ -69,8 +69,8 @@ def test_bad_table2_requests_are_errors(tiny_tasks, tmp_path):
     tables.run(str(tmp_path), 2, "quick")
   with pytest.raises(ValueError, match="Tables 1 and 3 a single-task one"):
     tables.run(str(tmp_path), 1, "cliport_quick")
-  with pytest.raises(ValueError, match=r"11 of 11 task\(s\) are not registered"):
-    tables.run(str(tmp_path), 2, "cliport_quick")
+  with pytest.raises(ValueError, match=r"1 of 12 task\(s\) are not registered.*\['nope'\]"):
+    tables.run(str(tmp_path), 2, "cliport_quick", overrides=["--config.env=cliport_train,nope"])
   with pytest.raises(ValueError, match="eval.ladder='replay'"):
     tables.run(str(tmp_path), 2, "cliport_quick", overrides=TINY2 + ["--config.eval.ladder=replay"])
   with pytest.raises(ValueError, match="--rows gail: not rows of table 2"):

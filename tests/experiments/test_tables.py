@@ -17,7 +17,9 @@ TINY = ["--config." + s for s in (
     "idm.train.batch_size=16", "planner.data.holdout=2", "idm.data.holdout=2",
     "eval.episodes=2", "eval.batch=2", "eval.num_steps=2",
     "eval.tsr_num_steps=2", "eval.videos=1")]
-ROWS = "state_bc,image_bc,image_tt,diffuser"
+# image_bc (image_tt's network with horizon 1) runs through the harness in test_table2.py, and
+# its loss falls in tests/training/test_baselines.py; leaving it out here saves a row's compiles
+ROWS = "state_bc,image_tt,diffuser"
 
 
 @pytest.fixture(scope="module")
@@ -59,19 +61,19 @@ def test_every_baseline_trains_and_runs_through_the_harness(workdir):
 def test_rows_resume_and_mismatched_rows_are_refused(workdir, capsys):
   row_json = os.path.join(workdir, "table1", "state_bc", tables.ROW_JSON)
   before = open(row_json).read()
-  os.remove(os.path.join(workdir, "table1", "image_bc", tables.ROW_JSON))
-  tables.run(workdir, 1, "quick", rows="state_bc,image_bc", overrides=TINY)
+  os.remove(os.path.join(workdir, "table1", "image_tt", tables.ROW_JSON))
+  tables.run(workdir, 1, "quick", rows="state_bc,image_tt", overrides=TINY)
   assert open(row_json).read() == before     # finished: reused as it was
-  again = json.load(open(os.path.join(workdir, "table1", "image_bc", tables.ROW_JSON)))
+  again = json.load(open(os.path.join(workdir, "table1", "image_tt", tables.ROW_JSON)))
   assert again["updates"] == 30              # trained already: only evaluated again
-  other = os.path.join(workdir, "table1", "image_tt")
+  other = os.path.join(workdir, "table1", "diffuser")
   with open(os.path.join(other, tables.ROW_JSON)) as f:
     row = json.load(f)
   row["settings"]["row"] = "state_bc"
   with open(os.path.join(other, tables.ROW_JSON), "w") as f:
     json.dump(row, f)
   with pytest.raises(ValueError, match="holds row 'state_bc' of table 1"):
-    tables.run(workdir, 1, "quick", rows="image_tt", overrides=TINY)
+    tables.run(workdir, 1, "quick", rows="diffuser", overrides=TINY)
 
 
 @pytest.mark.slow
@@ -91,8 +93,6 @@ def test_no_hierarchy_ablation_trains_no_tsr(tmp_path):
 def test_unknown_rows_and_baselines_are_errors(tmp_path):
   with pytest.raises(ValueError, match="--rows gail: not rows of table 1"):
     tables.run(str(tmp_path), 1, "quick", rows="gail")
-  with pytest.raises(ValueError, match="--table 2"):
-    tables.run(str(tmp_path), 2, "quick")
   with pytest.raises(ValueError, match="baseline 'gail'"):
     baseline_configs.get_config("gail,tiny")
   with pytest.raises(ValueError, match="variant 'huge'"):
