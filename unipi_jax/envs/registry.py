@@ -8,9 +8,15 @@ and rejects unknown ones before building anything.
 import dataclasses
 
 from unipi_jax.envs import core
+from unipi_jax.envs.tasks import stack_block_pyramid
 from unipi_jax.envs.tasks.paint_place import PaintPlaceEnv
 
-BUILTIN = {"blocks": core.Env, "paint_place": PaintPlaceEnv}
+BUILTIN = {
+    "blocks": core.Env,
+    "paint_place": PaintPlaceEnv,
+    "stack-block-pyramid-seq-seen-colors": stack_block_pyramid.StackBlockPyramidSeqSeenColors,
+    "stack-block-pyramid-seq-unseen-colors": stack_block_pyramid.StackBlockPyramidSeqUnseenColors,
+}
 _REGISTRY = dict(BUILTIN)
 
 
