@@ -8,7 +8,7 @@ and rejects unknown ones before building anything.
 import dataclasses
 
 from unipi_jax.envs import core
-from unipi_jax.envs.tasks import stack_block_pyramid
+from unipi_jax.envs.tasks import assembling_kits, stack_block_pyramid, tower_of_hanoi
 from unipi_jax.envs.tasks.paint_place import PaintPlaceEnv
 
 BUILTIN = {
@@ -16,6 +16,10 @@ BUILTIN = {
     "paint_place": PaintPlaceEnv,
     "stack-block-pyramid-seq-seen-colors": stack_block_pyramid.StackBlockPyramidSeqSeenColors,
     "stack-block-pyramid-seq-unseen-colors": stack_block_pyramid.StackBlockPyramidSeqUnseenColors,
+    "tower-of-hanoi-seq-seen-colors": tower_of_hanoi.TowerOfHanoiSeqSeenColors,
+    "tower-of-hanoi-seq-unseen-colors": tower_of_hanoi.TowerOfHanoiSeqUnseenColors,
+    "assembling-kits-seq-seen-colors": assembling_kits.AssemblingKitsSeqSeenColors,
+    "assembling-kits-seq-unseen-colors": assembling_kits.AssemblingKitsSeqUnseenColors,
 }
 _REGISTRY = dict(BUILTIN)
 

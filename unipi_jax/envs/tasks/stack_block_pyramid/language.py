@@ -11,7 +11,7 @@ steps, one block each:
 where <a>, <b> are the colours of the two blocks the new one rests on (steps
 3, 4, 5 rest on blocks 0+1, 1+2 and 3+4). A goal is int32[4]
 ``[step, colour, colour a, colour b]``, colours as indices into
-``colours.COLOUR_NAMES``; bottom-row goals carry -1 in the last two slots.
+``cliport.colours.NAMES``; bottom-row goals carry -1 in the last two slots.
 The goal table of a colour set holds every step with every combination of
 distinct colours of that set.
 """
@@ -19,7 +19,7 @@ import itertools
 
 import numpy as np
 
-from unipi_jax.envs.tasks import colours
+from unipi_jax.envs.tasks.cliport import colours
 
 NUM_BLOCKS = 6
 NUM_STEPS = 6
@@ -52,8 +52,8 @@ def instruction_text(goal):
   if step < 3:
     place = f"the {SHADE_NAMES[step]} brown block"
   else:
-    place = f"the {colours.COLOUR_NAMES[a]} and {colours.COLOUR_NAMES[b]} blocks"
-  return TEMPLATE.format(pick=colours.COLOUR_NAMES[c], place=place)
+    place = f"the {colours.NAMES[a]} and {colours.NAMES[b]} blocks"
+  return TEMPLATE.format(pick=colours.NAMES[c], place=place)
 
 
 def check_goals(goals, colour_set):
@@ -63,7 +63,7 @@ def check_goals(goals, colour_set):
     raise ValueError(f"goals of shape {goals.shape} and dtype {goals.dtype}: expected int [B, {GOAL_SIZE}] "
                      "[step, colour, colour a, colour b]")
   allowed = set(int(c) for c in colour_set)
-  names = [colours.COLOUR_NAMES[c] for c in sorted(allowed)]
+  names = [colours.NAMES[c] for c in sorted(allowed)]
   for i, g in enumerate(goals.tolist()):
     step, c, a, b = g
     if not 0 <= step < NUM_STEPS:

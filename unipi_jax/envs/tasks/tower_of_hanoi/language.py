@@ -8,13 +8,13 @@ moves of the optimal solution (``MOVES``); CLIPort gives each move as
 
 with <place> one of "lighter brown side", "middle of the stand", "darker brown
 side". A goal is int32[2] ``[step, colour]``: the move (0..6) and the colour of
-the disk it moves (an index into ``colours.COLOUR_NAMES``); the other two disks'
+the disk it moves (an index into ``colours.NAMES``); the other two disks'
 colours are drawn per episode. The goal table of a colour set holds every step
 with every colour of that set.
 """
 import numpy as np
 
-from unipi_jax.envs.tasks import colours
+from unipi_jax.envs.tasks.cliport import colours
 
 NUM_DISKS = 3
 GOAL_SIZE = 2
@@ -60,7 +60,7 @@ def goal_kinds(goals):
 def instruction_text(goal):
   """The instruction of one goal int[2]."""
   step, c = (int(v) for v in goal)
-  return TEMPLATE.format(obj=colours.COLOUR_NAMES[c], loc=ROD_NAMES[MOVES[step, 2]])
+  return TEMPLATE.format(obj=colours.NAMES[c], loc=ROD_NAMES[MOVES[step, 2]])
 
 
 def check_goals(goals, colour_set):
@@ -75,4 +75,4 @@ def check_goals(goals, colour_set):
       raise ValueError(f"goal row {i} {[step, c]}: step {step} outside 0..{NUM_STEPS - 1}")
     if c not in allowed:
       raise ValueError(f"goal row {i} {[step, c]}: colour {c} is not one of this task's colours "
-                       f"{[colours.COLOUR_NAMES[k] for k in allowed]} ({allowed})")
+                       f"{[colours.NAMES[k] for k in allowed]} ({allowed})")
