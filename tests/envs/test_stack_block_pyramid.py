@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from unipi_jax.envs import registry, robot
-from unipi_jax.envs.tasks import colours as C
-from unipi_jax.envs.tasks import pick_place_oracle as ppo
+from experiments.benchmarks.cliport_oracle import make_success_fn
+from unipi_jax.envs.tasks.cliport import colours as C
 from unipi_jax.envs.tasks.stack_block_pyramid import language as L
 
 SEEN, UNSEEN = "stack-block-pyramid-seq-seen-colors", "stack-block-pyramid-seq-unseen-colors"
-RED, BLUE, GREEN, ORANGE = (C.COLOUR_NAMES.index(n) for n in ("red", "blue", "green", "orange"))
+RED, BLUE, GREEN, ORANGE = (C.NAMES.index(n) for n in ("red", "blue", "green", "orange"))
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +35,8 @@ def test_goals_and_instructions(env):
   np.testing.assert_array_equal(a[5:], b)  # per (seed, index), independent of batching
   unseen = registry.make(UNSEEN)
   assert ORANGE not in unseen.goal_table()[:, 1] and ORANGE in unseen.goal_table("test")[:, 1]
-  assert set(unseen.goal_table("all")[:, 1]) == set(C.SEEN) | set(C.UNSEEN)
+  assert set(unseen.goal_table("all")[:, 1]) == set(C.index(C.TRAIN + C.EVAL).tolist())
+  assert ORANGE not in env.goal_table("test")[:, 1]   # seen colours in every mode
 
 
 @pytest.mark.parametrize("goal,match", [
@@ -66,18 +67,19 @@ def _with_block(env, state, i, pos, yaw):
 def test_success_true_and_false(env, reset):
   state = reset(jax.random.key(0), jnp.asarray([4, RED, BLUE, GREEN], jnp.int32))
   t = state.task
-  np.testing.assert_array_equal(np.asarray(t.block_colour)[[1, 2, 4]], [BLUE, GREEN, RED])
-  assert len(set(np.asarray(t.block_colour).tolist())) == 6
+  places = t.extra["places"]
+  np.testing.assert_array_equal(np.asarray(t.colour)[[1, 2, 4]], [BLUE, GREEN, RED])
+  assert len(set(np.asarray(t.colour).tolist())) == 6
   success = jax.jit(env.success)
   assert not bool(success(state))                      # block 4 still on the table
-  yaw = float(t.base_yaw)
-  done = _with_block(env, state, 4, t.places[4], yaw + np.pi / 2 + 0.1)  # a quarter turn is symmetric
+  yaw = float(t.extra["stand_yaw"])
+  done = _with_block(env, state, 4, places[4], yaw + np.pi / 2 + 0.1)  # a quarter turn is symmetric
   assert bool(success(done))
   assert not bool(success(done.replace(attached=jnp.int32(4))))       # still held
-  assert not bool(success(_with_block(env, state, 4, t.places[4] + jnp.array([0.011, 0, 0]), yaw)))
-  assert not bool(success(_with_block(env, state, 4, t.places[4], yaw + 0.3)))   # 17 degrees off
-  assert not bool(success(_with_block(env, state, 4, t.places[4] - jnp.array([0, 0, 0.015]), yaw)))
-  knocked = _with_block(env, done, 1, t.places[1] + jnp.array([0.0, 0.03, 0.0]), yaw)
+  assert not bool(success(_with_block(env, state, 4, places[4] + jnp.array([0.011, 0, 0]), yaw)))
+  assert not bool(success(_with_block(env, state, 4, places[4], yaw + 0.3)))   # 17 degrees off
+  assert not bool(success(_with_block(env, state, 4, places[4] - jnp.array([0, 0, 0.015]), yaw)))
+  knocked = _with_block(env, done, 1, places[1] + jnp.array([0.0, 0.03, 0.0]), yaw)
   assert not bool(success(knocked))                    # an earlier block was knocked off its place
 
 
@@ -87,9 +89,11 @@ def test_reset_layout(env, reset):
     state = reset(jax.random.key(k), jnp.asarray(goal))
     ok = np.asarray(env.placed_ok(state))
     assert ok[:step].all() and not ok[step:].any(), (step, ok)
-    plan = state.task.plan
-    np.testing.assert_allclose(plan.pick_pos, env.block_pos(state)[step], atol=1e-6)
-    assert abs(float(plan.turn)) <= np.pi / 4 + 1e-6
+    t = state.task
+    assert int(t.pick[0]) == step and int(t.pick[1]) == -1
+    np.testing.assert_allclose(t.pick_pos[0], env.block_pos(state)[step], atol=1e-6)
+    np.testing.assert_allclose(t.place_pos[0], t.extra["places"][step], atol=1e-6)
+    assert abs(float(t.place_dyaw[0])) <= np.pi / 4 + 1e-6
 
 
 def test_object_pixels_at_48x64(env):
@@ -106,7 +110,7 @@ def test_object_pixels_at_48x64(env):
 def test_oracle_succeeds(env):
   goals = np.concatenate([env.goal_table()[env.goal_table()[:, 0] == s][:1] for s in range(6)]
                          + [env.demo_goals(0, np.arange(2))])
-  fn = ppo.make_success_fn(env, env.config.episode_length)
+  fn = make_success_fn(env)
   ok = np.asarray(fn(jax.random.key(2), jnp.arange(len(goals)), jnp.asarray(goals)))
   assert ok.all(), goals[~ok]
 
