@@ -1,17 +1,19 @@
 """assembling-kits-seq: shapes, goals and text, success on hand-built states, oracle episodes,
 pixel sizes and renderer parity with MuJoCo GL."""
-import copy
+import os
+import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from experiments.benchmarks.cliport_oracle import make_success_fn
-from unipi_jax.envs import registry, robot, scene
-from unipi_jax.envs.tasks.assembling_kits import env as K
-from unipi_jax.envs.tasks.assembling_kits import shapes as S
-from unipi_jax.envs.tasks.cliport import colours as C
+sys.path.insert(0, os.path.dirname(__file__))  # tests use --import-mode=importlib
+from experiments.benchmarks.cliport_oracle import make_success_fn  # noqa: E402
+from unipi_jax.envs import registry, robot, scene  # noqa: E402
+from unipi_jax.envs.tasks.assembling_kits import env as K  # noqa: E402
+from unipi_jax.envs.tasks.assembling_kits import shapes as S  # noqa: E402
+from unipi_jax.envs.tasks.cliport import colours as C  # noqa: E402
 
 SEEN, UNSEEN = "assembling-kits-seq-seen-colors", "assembling-kits-seq-unseen-colors"
 RED, BLUE, ORANGE = (C.NAMES.index(n) for n in ("red", "blue", "orange"))
@@ -39,7 +41,8 @@ def test_goals_and_instructions(env):
   assert env.goal_table().shape == (7 * 14, 2) and set(env.goal_table()[:, 1]) == set(S.TRAIN)
   assert set(env.goal_table("test")[:, 1]) == set(S.TEST)
   assert env.instruction([RED, PENTAGON]) == "put the red pentagon in the pentagon hole"
-  assert max(len(env.instruction(g)) for g in env.goal_table("all")) < 96
+  every = registry.make(SEEN, split="all")
+  assert max(len(every.instruction(g)) for g in every.goal_table()) < 96
   unseen = registry.make(UNSEEN, split="test")
   assert ORANGE in unseen.goal_table()[:, 0] and ORANGE not in env.goal_table()[:, 0]
   a, b = env.demo_goals(3, np.arange(10)), env.demo_goals(3, np.arange(5, 10))
@@ -110,13 +113,48 @@ def test_oracle_succeeds(env):
   assert ok.all(), goals[~ok]
 
 
-def test_parity_with_mujoco(env, reset):
-  from tests.envs.test_render import _parity
-  states = []
+def _owner_ids(env, seg):
+  """seg with every part of an object slot or marker replaced by that body's first geom id."""
+  out = seg.copy()
+  for geoms in list(env.scene.block_geoms) + list(env.scene.marker_geoms):
+    out[np.isin(seg, geoms)] = geoms[0]
+  return out
+
+
+def test_parity_with_mujoco(env):
+  """Three kit scenes agree with MuJoCo GL per object and hole (at 480 x 640).
+
+  Compared per body, not per part: the strokes of one shape overlap with tops 0.4 mm apart, which
+  MuJoCo GL's depth buffer does not resolve at the camera's 2.5 m (its depth agrees with ours
+  to ~5 mm), so inside one shape it may show either stroke.
+  """
+  import copy
+  import mujoco
+  from test_render import _mujoco_views
+  from unipi_jax.envs import render
+  states = jax.tree.map(np.asarray, jax.jit(jax.vmap(env.reset))(
+      jax.random.split(jax.random.PRNGKey(10), 3), jnp.asarray(env.demo_goals(2, np.arange(3)))))
+  h, w = 480, 640
   for k in range(3):
-    s = reset(jax.random.key(10 + k), jnp.asarray(env.demo_goals(2, [k])[0]))
-    states.append((np.asarray(s.data.qpos), np.asarray(s.data.mocap_pos),
-                   np.asarray(s.data.mocap_quat), np.asarray(s.geom_rgba)))
-  model = copy.copy(env.mj_model)
-  _, _, worst = _parity(model, states, 240, 320, model.camera(env.scene.camera).name)
-  assert "box" in worst
+    model = copy.copy(env.mj_model)
+    rgba = states.geom_rgba[k]
+    model.geom_group[rgba[:, 3] <= 0] = 3   # MuJoCo's segmentation draws transparent geoms
+    model.geom_rgba[:] = rgba
+    d = mujoco.MjData(model)
+    d.qpos[:], d.mocap_pos[:], d.mocap_quat[:] = (states.data.qpos[k], states.data.mocap_pos[k],
+                                                 states.data.mocap_quat[k])
+    mujoco.mj_forward(model, d)
+    with mujoco.Renderer(model, h, w) as mr:
+      _, seg_ref, depth_ref = _mujoco_views(mr, d, "front", with_rgb=False)
+    r = render.make_renderer(model, render.RenderConfig(height=h, width=w, camera="front"))
+    out = jax.jit(lambda p, m, c: render.render(r, p, m, c))(
+        d.geom_xpos.astype(np.float32), d.geom_xmat.astype(np.float32), rgba)
+    seg, seg_ref = _owner_ids(env, np.asarray(out.seg)), _owner_ids(env, seg_ref)
+    bodies = [g[0] for g in list(env.scene.block_geoms) + list(env.scene.marker_geoms)]
+    for g in bodies:
+      a, b = seg_ref == g, seg == g
+      if a.sum() >= 20:
+        assert (a & b).sum() / (a | b).sum() >= 0.9, (k, model.geom(g).name)
+    assert (seg == seg_ref).mean() > 0.98, k
+    both = (seg >= 0) & (seg == seg_ref)
+    assert np.quantile(np.abs(np.asarray(out.depth) - depth_ref)[both], 0.99) < 5e-3, k

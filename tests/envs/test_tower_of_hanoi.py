@@ -1,6 +1,8 @@
 """tower-of-hanoi-seq: moves, goals and text, success on hand-built states, oracle episodes,
 pixel sizes and renderer parity with MuJoCo GL."""
 import copy
+import os
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -97,7 +99,8 @@ def test_oracle_succeeds(env):
 
 
 def test_parity_with_mujoco(env, reset):
-  from tests.envs.test_render import _parity
+  sys.path.insert(0, os.path.dirname(__file__))  # tests use --import-mode=importlib
+  from test_render import _parity
   states = []
   for k in range(3):
     s = reset(jax.random.key(10 + k), jnp.asarray([2 * k, RED], jnp.int32))

@@ -60,6 +60,8 @@ HOLE_HALF = 0.0005
 PROXY_HALF = (0.015, 0.015, S.HZ)
 SLOT_SHAPES = tuple(tuple(range(j, len(S.NAMES), NUM_SLOTS)) for j in range(NUM_SLOTS))
 _SYM = np.asarray(S.SYMMETRY, np.float32)
+# steps over which the tool turns the held object: lift, carry and lower of the base's first pick
+TURN_STEPS = (int(base._END[2]), int(base._END[5]))
 
 
 def kit_slot(j):
@@ -76,9 +78,8 @@ def kit_slot(j):
 def hole_marker(j):
   """Marker of hole j: flat dark copies of the shapes of SLOT_SHAPES[j] on the board's top."""
   z = 2 * BOARD_HALF[2] + HOLE_HALF
-  parts = tuple(Part(p.kind, p.size[:-1] + (HOLE_HALF,), pos=p.pos[:2] + (z,), euler=p.euler,
-                     collide=False, rgba=HOLE_RGBA)
-                for s in SLOT_SHAPES[j] for p in S.parts(s))
+  parts = tuple(Part(p.kind, p.size, pos=p.pos, euler=p.euler, collide=False, rgba=HOLE_RGBA)
+                for s in SLOT_SHAPES[j] for p in S.parts(s, hz=HOLE_HALF, z=z, step=0.0001))
   return Marker(parts=parts, mocap=True)
 
 
@@ -235,6 +236,21 @@ class AssemblingKitsEnv(base.CliportEnv):
     near = jnp.linalg.norm(q[:, :2] - x["hole_pos"][:, :2], axis=1) < c.pos_eps
     flat = jnp.abs(q[:, 2] - S.HZ) < c.z_tol
     return self.resting(state) & near & flat & ((sym <= 0) | (err < c.rot_eps))
+
+  def tip_target(self, state):
+    """The base's target, the tool's turn spread evenly over lift, carry and lower (`TURN_STEPS`).
+
+    A shape without symmetry may need half a turn; the base turns the tool during the 8-step
+    carry, faster than the wrist's 0.24 rad per step, so the object was released short of its
+    yaw. Linear over the 16 steps from the end of the grasp to the release, pi needs 0.2 rad
+    per step.
+    """
+    target, suction = super().tip_target(state)
+    lo, hi = TURN_STEPS
+    frac = jnp.clip((state.step + 1 - lo) / (hi - lo), 0.0, 1.0)
+    yaw = jnp.float32(robot.TOOL_YAW) + frac * state.task.place_dyaw[0]
+    turning = (state.step >= lo) & (state.step < hi)
+    return target.at[3].set(jnp.where(turning, yaw, target[3])), suction
 
   def pick_done(self, state):
     """bool[2]: the goal's object and those placed before it lie in their holes; True."""

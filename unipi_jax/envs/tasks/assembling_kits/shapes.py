@@ -57,8 +57,12 @@ def _strokes(segs, hz, z):
   return [_seg(a, b, hz=hz, z=z) for a, b in segs]
 
 
-def parts(index, hz=HZ, z=0.0):
-  """tuple of Part of shape `index` (centred), `hz` half height at height z."""
+def parts(index, hz=HZ, z=0.0, step=0.0004):
+  """tuple of Part of shape `index` (centred), `hz` half height, centred at height z.
+
+  Part k's top face lies k * `step` below the first part's (its bottom stays level), so no two
+  overlapping parts have coplanar tops and both renderers agree which one a pixel shows.
+  """
   s = lambda segs: _strokes(segs, hz, z)
   b = lambda *a, **k: _box(*a, hz=hz, z=z, **k)
   d = lambda *a, **k: _disc(*a, hz=hz, z=z, **k)
@@ -70,7 +74,7 @@ def parts(index, hz=HZ, z=0.0):
       3: lambda: [b(.025, .025)],
       4: lambda: [b(.032, .009), b(.009, .032)],
       5: lambda: s([((-.026, .03), (.026, .03)), ((0, .03), (0, -.03))]),
-      6: lambda: _poly([(.032, 0), (0, .022), (-.032, 0), (0, -.022)], hz=hz, z=z),
+      6: lambda: _poly([(.029, 0), (0, .02), (-.029, 0), (0, -.02)], hz=hz, z=z),
       7: lambda: _poly(_ngon(5, .032), hz=hz, z=z),
       8: lambda: [b(.033, .02)],
       9: lambda: [d(.012)] + [d(.013, .018 * np.cos(a), .018 * np.sin(a)) for a in np.arange(4) * np.pi / 2],
@@ -91,5 +95,5 @@ def parts(index, hz=HZ, z=0.0):
   if index not in build:
     raise ValueError(f"kit shape index {index}: expected 0..{len(NAMES) - 1}")
   ps = scene.centred(tuple(build[index]()))
-  return tuple(Part(p.kind, p.size, pos=(p.pos[0], p.pos[1], z), euler=p.euler, collide=False)
-               for p in ps)
+  return tuple(Part(p.kind, p.size[:-1] + (hz - k * step / 2,), pos=(p.pos[0], p.pos[1], z - k * step / 2),
+                    euler=p.euler, collide=False) for k, p in enumerate(ps))
