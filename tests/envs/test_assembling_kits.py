@@ -98,6 +98,7 @@ def test_success_true_and_false(env, reset):
   assert bool(success(_set(env, circle, p, circle.task.extra["hole_pos"][p], 1.0)))   # any yaw
 
 
+@pytest.mark.slow
 def test_object_pixels_at_48x64(env):
   fn = jax.jit(jax.vmap(lambda k, g: env.render_output(env.reset(k, g)).seg))
   goals = env.demo_goals(0, np.arange(12))

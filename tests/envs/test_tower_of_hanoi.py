@@ -14,7 +14,7 @@ from unipi_jax.envs import registry
 from unipi_jax.envs.tasks.cliport import colours as C
 from unipi_jax.envs.tasks.tower_of_hanoi import language as L
 
-SEEN, UNSEEN = "tower-of-hanoi-seq-seen-colors", "tower-of-hanoi-seq-unseen-colors"
+SEEN, UNSEEN = "towers-of-hanoi-seq-seen-colors", "towers-of-hanoi-seq-unseen-colors"  # CLIPort's names
 RED, BLUE, ORANGE = (C.NAMES.index(n) for n in ("red", "blue", "orange"))
 
 
@@ -34,6 +34,7 @@ def test_moves_are_the_optimal_solution():
 
 
 def test_goals_and_instructions(env):
+  assert registry.BUILTIN["tower-of-hanoi-seq-seen-colors"] is type(env)   # the paper's spelling
   assert env.config.episode_length == 80 and env.goal_size == 2
   assert env.goal_table().shape == (7 * 7, 2)
   assert env.instruction([0, RED]) == "move the red ring to the darker brown side"
