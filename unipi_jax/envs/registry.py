@@ -8,6 +8,7 @@ and rejects unknown ones before building anything.
 import dataclasses
 
 from unipi_jax.envs import core
+from unipi_jax.envs.tasks import assembling_kits, stack_block_pyramid, tower_of_hanoi
 from unipi_jax.envs.tasks.paint_place import PaintPlaceEnv
 from unipi_jax.envs.tasks.packing_boxes_pairs import (PackingBoxesPairsSeenColours,
                                                       PackingBoxesPairsUnseenColours)
@@ -26,6 +27,15 @@ BUILTIN = {
     "packing-unseen-google-objects-seq": PackingUnseenObjectsSeq,
     "packing-seen-google-objects-group": PackingSeenObjectsGroup,
     "packing-unseen-google-objects-group": PackingUnseenObjectsGroup,
+    "stack-block-pyramid-seq-seen-colors": stack_block_pyramid.StackBlockPyramidSeqSeenColors,
+    "stack-block-pyramid-seq-unseen-colors": stack_block_pyramid.StackBlockPyramidSeqUnseenColors,
+    "towers-of-hanoi-seq-seen-colors": tower_of_hanoi.TowerOfHanoiSeqSeenColors,
+    "towers-of-hanoi-seq-unseen-colors": tower_of_hanoi.TowerOfHanoiSeqUnseenColors,
+    # the paper's spelling of the same two tasks (its appendix lists "tower-of-hanoi-seq-...")
+    "tower-of-hanoi-seq-seen-colors": tower_of_hanoi.TowerOfHanoiSeqSeenColors,
+    "tower-of-hanoi-seq-unseen-colors": tower_of_hanoi.TowerOfHanoiSeqUnseenColors,
+    "assembling-kits-seq-seen-colors": assembling_kits.AssemblingKitsSeqSeenColors,
+    "assembling-kits-seq-unseen-colors": assembling_kits.AssemblingKitsSeqUnseenColors,
 }
 _REGISTRY = dict(BUILTIN)
 
