@@ -11,7 +11,7 @@ import sys
 
 from experiments.cli import run_main
 
-SUITES = ("sampler", "envs", "models", "data", "train", "faults")
+SUITES = ("sampler", "envs", "models", "data", "oracle", "train", "faults")
 
 
 def _print_table(rows):

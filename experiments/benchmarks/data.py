@@ -26,7 +26,8 @@ def add_args(p):
   p.add_argument("--collect", default="scan", choices=generate.COLLECT_MODES,
                  help="how frames are gathered in the episode loop (see data.generate.episode)")
   p.add_argument("--oracle_success", type=int, default=0, metavar="N",
-                 help="instead: oracle success over N episodes per split (seen, novel), no rendering")
+                 help="instead: paint_place's oracle success over N episodes per split (seen, novel), "
+                      "no rendering (any task: `experiments.benchmark oracle`)")
 
 
 def _time_batch(batch_fn, key, goal_fn, batch, rep):
@@ -40,10 +41,10 @@ def _time_batch(batch_fn, key, goal_fn, batch, rep):
 
 def oracle_success(args):
   """Rows of oracle success per split and instruction kind over ``args.oracle_success`` episodes."""
-  from unipi_jax.envs.tasks.paint_place import language, oracle
+  from unipi_jax.envs.tasks.paint_place import language
   env = generate.make_env(args.task, "all", generate.parse_resolution(args.resolution))
   length = env.config.episode_length
-  fn = oracle.make_success_fn(env, length)
+  fn = generate.make_success_fn(env, length)
   b = int(str(args.batch).split(",")[-1])
   rows = []
   for split_name in ("seen", "novel"):

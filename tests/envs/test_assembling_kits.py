@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, os.path.dirname(__file__))  # tests use --import-mode=importlib
-from experiments.benchmarks.cliport_oracle import make_success_fn  # noqa: E402
+from unipi_jax.data.generate import make_success_fn  # noqa: E402
 from unipi_jax.envs import registry, robot, scene  # noqa: E402
 from unipi_jax.envs.tasks.assembling_kits import env as K  # noqa: E402
 from unipi_jax.envs.tasks.assembling_kits import shapes as S  # noqa: E402

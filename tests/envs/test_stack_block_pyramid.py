@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from unipi_jax.envs import registry, robot
-from experiments.benchmarks.cliport_oracle import make_success_fn
+from unipi_jax.data.generate import make_success_fn
 from unipi_jax.envs.tasks.cliport import colours as C
 from unipi_jax.envs.tasks.stack_block_pyramid import language as L
 

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from experiments.benchmarks.cliport_oracle import make_success_fn
+from unipi_jax.data.generate import make_success_fn
 from unipi_jax.envs import registry
 from unipi_jax.envs.tasks.cliport import colours as C
 from unipi_jax.envs.tasks.tower_of_hanoi import language as L

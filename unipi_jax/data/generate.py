@@ -98,6 +98,25 @@ def instruction_width(envs):
   return 64 if longest <= 64 else MAX_INSTRUCTION
 
 
+def make_success_fn(env, length=None):
+  """``fn(seed_key, indices int32[B], goals int32[B, G]) -> bool[B]``, jitted: whether the
+  oracle's episode of ``length`` steps (default: the config's) reaches its goal, without
+  rendering. Episode ``i`` runs from ``fold_in(seed_key, i)``, as in ``make_batch_fn``, so
+  its success is that of the same demo."""
+  length = env.config.episode_length if length is None else length
+  env.check_demo_length(length)
+
+  def episode_success(key, goal):
+    body = lambda s, _: (env.step(s, env.oracle_action(s)), None)
+    final, _ = jax.lax.scan(body, env.reset(key, goal), None, length=length)
+    return env.success(final)
+
+  def batch(key, indices, goals):
+    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(indices)
+    return jax.vmap(episode_success)(keys, goals)
+  return jax.jit(batch)
+
+
 def parse_resolution(text):
   """'48x64' -> (48, 64) (height x width)."""
   try:

@@ -27,7 +27,6 @@ steps long, so a block arrives at its release height with the arm at rest.
 """
 import numpy as np
 
-import jax
 import jax.numpy as jnp
 
 from unipi_jax.envs import robot
@@ -120,33 +119,3 @@ def oracle_action(env, state):
   rot = robot.top_down_rot(jnp.float32(TOOL_YAW))
   q = robot.ik(target, rot, env.arm_qpos(state), iterations=IK_ITERATIONS)
   return jnp.concatenate([q, suction[None]])
-
-
-def rollout(env, state, length):
-  """Runs the oracle for ``length`` steps from ``state`` (unbatched; vmap for batches).
-
-  Returns:
-    (final state, actions float[length, 7]).
-  """
-  check_episode_length(length)
-
-  def body(s, _):
-    a = oracle_action(env, s)
-    return env.step(s, a), a
-
-  return jax.lax.scan(body, state, None, length=length)
-
-
-def episode_success(env, rng, goal, length):
-  """bool[]: does the oracle achieve ``goal`` within ``length`` steps (no rendering)."""
-  final, _ = rollout(env, env.reset(rng, goal), length)
-  return env.success(final)
-
-
-def make_success_fn(env, length):
-  """``fn(seed_key, indices int32[B], goals int32[B, 4]) -> bool[B]``, jitted; episode i runs
-  from ``fold_in(seed_key, i)`` (as in ``data.generate``)."""
-  def batch(key, indices, goals):
-    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(indices)
-    return jax.vmap(lambda k, g: episode_success(env, k, g, length))(keys, goals)
-  return jax.jit(batch)
