@@ -15,8 +15,8 @@ import numpy as np
 from unipi_jax.envs import registry
 
 
-def oracle_success(env, episodes, batch, seed=0, log=False):
-  """dict: episodes, successes, rate, seconds (the first batch includes the compile)."""
+def oracle_success(env, episodes, batch, seed=0, log=False, start=0):
+  """dict: episodes start..episodes-1, successes, rate, seconds (the first batch includes the compile)."""
   length = env.config.episode_length
   env.check_demo_length(length)
 
@@ -27,7 +27,8 @@ def oracle_success(env, episodes, batch, seed=0, log=False):
   fn = jax.jit(jax.vmap(one))
   base = jax.random.PRNGKey(seed)
   ok, t0 = [], time.time()
-  for start in range(0, episodes, batch):
+  first = start
+  for start in range(first, episodes, batch):
     idx = np.arange(start, start + batch)
     keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(idx)
     ok.append(np.asarray(fn(keys, env.demo_goals(seed, idx)))[:episodes - start])
@@ -46,10 +47,11 @@ def main():
   p.add_argument("--batch", type=int, default=200)
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--split", default=None)
+  p.add_argument("--start", type=int, default=0, help="first episode index (to continue a run)")
   a = p.parse_args()
   for name in a.task:
     env = registry.make(name, **({"split": a.split} if a.split else {}))
-    row = oracle_success(env, a.episodes, a.batch, a.seed, log=True)
+    row = oracle_success(env, a.episodes, a.batch, a.seed, log=True, start=a.start)
     print(json.dumps({"task": name, "split": env.config.split, **row}), flush=True)
 
 
