@@ -83,3 +83,17 @@ def test_bad_task_lists_fail_before_anything_loads(workdir):
   with pytest.raises(ValueError, match=r"goal row 0 = \[2, 1\]"):
     workdir_lib.task_env(os.path.join(workdir, "data"), "tiny_spin").check_goals(
         np.array([[2, 1]], np.int32))
+
+
+def test_a_test_task_word_outside_the_vocabulary_is_named(tiny_tasks):
+  import types
+  from unipi_jax.envs import registry
+  from unipi_jax.text.tokenizer import Tokenizer
+  tok = Tokenizer.train(["turn the arm left by 1 steps", "turn the arm right by 2 steps",
+                        "turn the arm left by 3 steps"])
+  run = types.SimpleNamespace(tokenizer=tok, config=types.SimpleNamespace(
+      text=types.SimpleNamespace(encoder="learned", max_len=16)))
+  policies.check_vocabulary(registry.make("tiny_turn", height=12, width=16), {"planner": run})
+  with pytest.raises(ValueError, match=r"TurnTestEnv \(planner run\).*word\(s\) \['4'\]"):
+    policies.check_vocabulary(registry.make("tiny_turn_test", height=12, width=16),
+                              {"planner": run})

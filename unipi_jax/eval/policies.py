@@ -319,19 +319,21 @@ def evaluate_tasks(workdir: str, options: Options = Options(), *, tasks, policy:
   paths = workdir_lib.paths(workdir, dirs)
   out_dir = out_dir or os.path.join(workdir, f"eval_{policy}")
   envs = {t: workdir_lib.task_env(paths[workdir_lib.DATA], t) for t in tasks}
-  per_task, title = {}, None
+  built = {t: build(paths, env, options) for t, env in envs.items()}
+  for t, env in envs.items():              # every task's words, before the first compile
+    check_vocabulary(env, built[t].models)
+  title = next(iter(built.values())).title.split(":")[0]
+  per_task = {}
   for task, env in envs.items():
     print(f"[eval] task {task}", flush=True)
-    built = build(paths, env, options)
-    check_vocabulary(env, built.models)
-    title = built.title.split(":")[0]
+    b = built[task]
     settings = {"policy": policy, "task": task, "env": type(env).__name__,
                 "split": env.config.split, "episode_length": env.config.episode_length,
-                "resolution": f"{env.config.height}x{env.config.width}", **built.settings}
+                "resolution": f"{env.config.height}x{env.config.width}", **b.settings}
     per_task[task] = harness.evaluate(
-        built.episode_fn, env, os.path.join(out_dir, task), episodes=episodes,
-        batch_size=batch_size, seed=seed, encode=built.encode, splits=(None,),
-        settings=settings, max_videos=max_videos, title=f"{built.title} ({task})")
+        b.episode_fn, env, os.path.join(out_dir, task), episodes=episodes,
+        batch_size=batch_size, seed=seed, encode=b.encode, splits=(None,),
+        settings=settings, max_videos=max_videos, title=f"{title}: task completion on {task}")
   results = harness.write_tasks_report(
       per_task, out_dir, title=f"{title}: task completion per task",
       settings={"policy": policy, "tasks": list(tasks), "episodes_per_task": episodes,
