@@ -91,3 +91,17 @@ def test_held_out_cliport_tasks_are_evaluated_on_their_test_mode(tmp_path):
   (tmp_path / "manifest.json").write_text(json.dumps(manifest))
   env = workdir_lib.task_env(str(tmp_path), "put-block-in-bowl-seen-colors")
   assert (env.config.split, env.config.height, env.config.width) == ("test", 24, 32)
+
+
+def test_a_test_task_word_outside_the_vocabulary_is_named(tiny_tasks):
+  import types
+  from unipi_jax.envs import registry
+  from unipi_jax.text.tokenizer import Tokenizer
+  tok = Tokenizer.train(["turn the arm left by 1 steps", "turn the arm right by 2 steps",
+                        "turn the arm left by 3 steps"])
+  run = types.SimpleNamespace(tokenizer=tok, config=types.SimpleNamespace(
+      text=types.SimpleNamespace(encoder="learned", max_len=16)))
+  policies.check_vocabulary(registry.make("tiny_turn", height=12, width=16), {"planner": run})
+  with pytest.raises(ValueError, match=r"TurnTestEnv \(planner run\).*word\(s\) \['4'\]"):
+    policies.check_vocabulary(registry.make("tiny_turn_test", height=12, width=16),
+                              {"planner": run})
