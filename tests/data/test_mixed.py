@@ -149,7 +149,7 @@ def test_preview_shows_the_first_episode_of_each_task(mixed_dir, tmp_path):
   path = generate_data.write_preview(mixed_dir, 5, str(tmp_path / "p.gif"))
   import imageio.v2 as imageio
   frames = imageio.mimread(path)
-  # 2 tasks in one row of 2 tiles, 16 px wide at scale 3 with a 2 px white border each;
-  # 81 frames shown every 2nd -> 41
-  assert len(frames) == 41 and frames[0].shape[1] == 2 * (16 * 3 + 4)
+  # 2 tasks in one row of 2 tiles, 16 px wide at scale 3 with a 2 px white border each (the
+  # GIF writer merges identical frames, so the frame count is not checked)
+  assert frames[0].shape[1] == 2 * (16 * 3 + 4)
   assert frames[0].shape[0] == 12 * 3 + (11 * 4 + 4) + 4   # the tile, its 4-line caption, border
