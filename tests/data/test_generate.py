@@ -73,7 +73,7 @@ def test_carry_collection_equals_scan_collection():
 
 
 def test_a_task_without_instructions_is_rejected_by_name():
-  with pytest.raises(ValueError, match=r"--task 'blocks'.*no instructions.*\['paint_place'\]"):
+  with pytest.raises(ValueError, match=r"--task 'blocks'.*no instructions.*'paint_place'"):
     generate.make_env("blocks", "seen", (24, 32))
 
 

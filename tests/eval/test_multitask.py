@@ -69,9 +69,9 @@ def test_per_task_rates_and_markdown_by_hand():
 def test_bad_task_lists_fail_before_anything_loads(workdir):
   with pytest.raises(ValueError, match=r"not registered environments: \['nope'\]"):
     policies.evaluate_tasks(workdir, tasks="tiny_spin,nope", policy="oracle", episodes=1)
-  with pytest.raises(ValueError, match="3 of 3 task.*put-block-in-bowl-seen-colors"):
+  with pytest.raises(ValueError, match=r"1 of 4 task.*\['nope'\]"):
     evaluate.main(["--workdir", workdir, "--policy", "oracle", "--episodes", "1",
-                   "--suite", "cliport_test"])
+                   "--tasks", "cliport_test,nope"])
   with pytest.raises(ValueError, match="policy='replay'"):
     policies.evaluate_tasks(workdir, tasks="tiny_spin", policy="replay", episodes=1)
   with pytest.raises(ValueError, match="mixed dataset of tasks"):
