@@ -147,7 +147,8 @@ class CliportEnv(core.Env):
     return np.asarray(self._goal_table(split), np.int32).reshape(-1, self.goal_size)
 
   def _goal_table(self, split):
-    raise NotImplementedError
+    """Hook every task subclass defines: np.int32[K, goal_size] goals of mode `split`."""
+    raise NotImplementedError(f"{type(self).__name__} must define _goal_table(split), a CliportEnv hook")
 
   def goal_kinds(self, goals):
     """int32[B]: index into GOAL_KINDS of each goal (one kind, "all")."""
@@ -206,7 +207,7 @@ class CliportEnv(core.Env):
 
   def task_setup(self, rng, state, layout, goal):
     """The goal's scene: returns the state with layout applied, colours and `PickPlaceTask`."""
-    raise NotImplementedError
+    raise NotImplementedError(f"{type(self).__name__} must define task_setup, a CliportEnv hook")
 
   def make_task(self, goal, pick, pick_pos, place_pos, place_dyaw, colour, extra):
     """A PickPlaceTask with no progress yet."""
@@ -253,7 +254,7 @@ class CliportEnv(core.Env):
 
   def pick_done(self, state):
     """bool[2]: each planned pick is where the goal wants it (True for a pick of -1)."""
-    raise NotImplementedError
+    raise NotImplementedError(f"{type(self).__name__} must define pick_done, a CliportEnv hook")
 
   def success(self, state):
     """bool[]: the goal holds (default: both planned picks done)."""
