@@ -33,8 +33,13 @@ import sys
 import threading
 import time
 
-import jax
-from jax import monitoring
+# This process only orchestrates until the evaluation: it must not take the
+# accelerator's memory from the stage processes it starts (JAX preallocates 75%
+# on its first device use by default).
+os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+
+import jax  # noqa: E402
+from jax import monitoring  # noqa: E402
 
 from experiments import cli
 from experiments.configs import main_job
@@ -212,14 +217,32 @@ def _wait_stages(workdir, running, failed, optional):
     time.sleep(0.5)
 
 
+# Relative accelerator-memory needs of the stage processes that run at once (the
+# planner's U-Net at batch 64 needs the most; the evaluation compile only autotunes).
+MEMORY_SHARES = {"data": 1.0, "planner": 4.0, "tsr": 2.5, "idm": 1.0, "eval_compile": 1.0}
+
+
+def memory_fractions(kinds, total=0.9):
+  """{kind: share of the accelerator's memory} for stage processes running at once.
+
+  `total` is split in proportion to MEMORY_SHARES (an unlisted kind counts 1);
+  one process alone gets no cap ({}).
+  """
+  if len(kinds) < 2:
+    return {}
+  shares = {k: MEMORY_SHARES.get(k, 1.0) for k in kinds}
+  return {k: total * v / sum(shares.values()) for k, v in shares.items()}
+
+
 def run_stage_processes(workdir, name, overrides, kinds, optional=(), deadline=None,
                         overwrite=False):
   """Runs `--stage KIND` for every kind in its own process, all at once; waits for all.
 
   Each child logs to DIR/KIND.log, allocates accelerator memory on demand
-  (XLA_PYTHON_CLIENT_PREALLOCATE=false), capped at 0.9 / len(kinds) of it when
-  several run at once (XLA_PYTHON_CLIENT_MEM_FRACTION, unless set: uncapped, the
-  concurrent autotuners of four processes ran one H100 out of memory), and uses
+  (XLA_PYTHON_CLIENT_PREALLOCATE=false), capped at its `memory_fractions` share
+  of 0.9 when several run at once (XLA_PYTHON_CLIENT_MEM_FRACTION, unless set:
+  uncapped, the concurrent autotuners of four processes ran one H100 out of
+  memory), and uses
   this process's persistent compilation cache (JAX_COMPILATION_CACHE_DIR); the
   data child also gets `data.xla_flags` appended to XLA_FLAGS. Raises
   RuntimeError naming the failed stages and their logs, except for those in
@@ -231,14 +254,15 @@ def run_stage_processes(workdir, name, overrides, kinds, optional=(), deadline=N
   c = load_config(name, overrides)
   previous = _terminate_on_sigterm()
   base = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false")
-  if len(kinds) > 1 and "XLA_PYTHON_CLIENT_MEM_FRACTION" not in base:
-    base["XLA_PYTHON_CLIENT_MEM_FRACTION"] = f"{0.9 / len(kinds):.3f}"
+  fractions = memory_fractions(kinds) if "XLA_PYTHON_CLIENT_MEM_FRACTION" not in base else {}
   cache = jax.config.jax_compilation_cache_dir
   if cache:
     base["JAX_COMPILATION_CACHE_DIR"] = os.path.abspath(cache)
   procs = {}
   for kind in kinds:
     env = dict(base)
+    if kind in fractions:
+      env["XLA_PYTHON_CLIENT_MEM_FRACTION"] = f"{fractions[kind]:.3f}"
     if kind == "data" and c.data.xla_flags:
       env["XLA_FLAGS"] = " ".join(f for f in (base.get("XLA_FLAGS", ""), c.data.xla_flags) if f)
     cmd = [sys.executable, "-m", "experiments.reproduce", "--workdir", workdir, "--config", name,

@@ -147,13 +147,39 @@ def test_data_process_gets_its_xla_flags(tmp_path, monkeypatch):
   assert envs["data"]["XLA_FLAGS"] == "--xla_dump_to=/tmp/x --xla_gpu_autotune_level=0"
   assert envs["idm"]["XLA_FLAGS"] == "--xla_dump_to=/tmp/x"
   assert envs["data"]["XLA_PYTHON_CLIENT_PREALLOCATE"] == "false"
-  # two processes at once: each may take 0.45 of the accelerator's memory
+  # two processes at once, equal shares: each may take 0.45 of the accelerator's memory
   assert envs["data"]["XLA_PYTHON_CLIENT_MEM_FRACTION"] == envs["idm"]["XLA_PYTHON_CLIENT_MEM_FRACTION"] == "0.450"
   assert out == {"data": {"kind": "data"}, "idm": {"kind": "idm"}}
   with pytest.raises(ValueError, match="needs parallel_train=true"):
     reproduce.run(str(tmp_path / "w"), "quick",
                   ["--config.data.xla_flags=--xla_gpu_autotune_level=0"])
   assert not os.path.exists(tmp_path / "w")
+
+
+def test_memory_fractions_split_by_need():
+  # planner 4 + tsr 2.5 + idm 1 + eval_compile 1 = 8.5 shares of 0.9
+  f = reproduce.memory_fractions(["planner", "tsr", "idm", "eval_compile"])
+  assert f["planner"] == pytest.approx(0.9 * 4 / 8.5)
+  assert f["tsr"] == pytest.approx(0.9 * 2.5 / 8.5)
+  assert f["idm"] == f["eval_compile"] == pytest.approx(0.9 / 8.5)
+  assert sum(f.values()) == pytest.approx(0.9)
+  assert reproduce.memory_fractions(["planner"]) == {}
+
+
+def test_importing_the_package_leaves_the_accelerator_alone():
+  """No module makes a device array at import: the orchestrating process would take the memory."""
+  import subprocess
+  import sys
+  code = ("import experiments.reproduce, experiments.evaluate, experiments.train\n"
+          "from jax._src import xla_bridge as xb\n"
+          "import os\n"
+          "assert os.environ['XLA_PYTHON_CLIENT_PREALLOCATE'] == 'false'\n"
+          "assert not xb._backends, 'a backend was initialised at import'\n")
+  env = dict(os.environ)
+  env.pop("XLA_PYTHON_CLIENT_PREALLOCATE", None)
+  r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                     cwd=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
+  assert r.returncode == 0, r.stderr[-2000:]
 
 
 def test_gpu_config_trains_past_its_warmup():

@@ -20,12 +20,13 @@ Tolerances (``SuccessConfig``; lengths in metres):
 import dataclasses
 
 import jax.numpy as jnp
+import numpy as np
 
 from unipi_jax.envs.tasks.paint_place import language
 
 # Relation index -> (axis, sign): axis 0 = camera right, 1 = away from camera.
-_REL_AXIS = jnp.array([0, 0, 1, 1], jnp.int32)    # left, right, in front of, behind
-_REL_SIGN = jnp.array([-1.0, 1.0, -1.0, 1.0], jnp.float32)
+_REL_AXIS = np.array([0, 0, 1, 1], np.int32)    # left, right, in front of, behind
+_REL_SIGN = np.array([-1.0, 1.0, -1.0, 1.0], np.float32)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,8 +75,8 @@ def relation_holds(pos_a, pos_b, relation, cfg):
   d = (pos_a - pos_b)[..., :2]
   along_right = d @ jnp.asarray(cfg.right, jnp.float32)
   along_back = d @ jnp.asarray(cfg.back, jnp.float32)
-  axis = _REL_AXIS[relation]
-  along = jnp.where(axis == 0, along_right, along_back) * _REL_SIGN[relation]
+  axis = jnp.asarray(_REL_AXIS)[relation]
+  along = jnp.where(axis == 0, along_right, along_back) * jnp.asarray(_REL_SIGN)[relation]
   across = jnp.where(axis == 0, along_back, along_right)
   return (along > cfg.rel_margin) & (jnp.abs(across) <= cfg.rel_lateral)
 
