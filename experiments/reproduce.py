@@ -218,8 +218,9 @@ def _wait_stages(workdir, running, failed, optional):
 
 
 # Relative accelerator-memory needs of the stage processes that run at once (the
-# planner's U-Net at batch 64 needs the most; the evaluation compile only autotunes).
-MEMORY_SHARES = {"data": 1.0, "planner": 4.0, "tsr": 2.5, "idm": 1.0, "eval_compile": 1.0}
+# planner's U-Net at batch 64 needs the most; the evaluation compile's autotuner ran
+# out of memory at 0.106 of an H100 beside the three training processes).
+MEMORY_SHARES = {"data": 1.0, "planner": 4.0, "tsr": 2.5, "idm": 1.0, "eval_compile": 2.5}
 
 
 def memory_fractions(kinds, total=0.9):

@@ -95,6 +95,10 @@ def base_config(kind):
   c.train.async_checkpoint = True
   c.train.progress_bar = True
   c.train.tensorboard = True
+  # a folder of exported parameters (experiments.export_pretrained, e.g.
+  # pretrained/paint_place/planner): a run with no checkpoint starts from them
+  # (params and EMA) at their step, with a fresh optimizer state
+  c.train.init_from = ""
 
   c.mesh = ml_collections.ConfigDict()
   c.mesh.num_devices = -1         # -1: every device

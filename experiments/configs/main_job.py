@@ -21,7 +21,8 @@ is executed over the 4 control steps (planning.policy).
 updates): it exercises every stage, its success rates are not meaningful.
 "gpu" is the 10-minute run on one accelerator (48x64, "compact" U-Nets, the
 three models trained at once in separate processes); "gpu_long" continues it in
-the same workdir with more updates. BUILD.md section 5 has the measurements
+the same workdir with more updates; "gpu_more" continues it on a fresh machine
+from the shipped weights (pretrained/paint_place). BUILD.md section 5 has the measurements
 behind these sizes.
 
 "cliport_quick" (CPU) and "cliport_gpu" (one accelerator) are the multi-task
@@ -168,7 +169,28 @@ def cliport_gpu_config():
   return c
 
 
+PRETRAINED = "pretrained/paint_place"
+
+
+def gpu_more_config():
+  """The gpu run continued on a fresh machine from the shipped weights (PRETRAINED).
+
+  A machine's workdir does not outlive it; the exported EMA parameters do. Each
+  model starts from its shipped parameters at their step (`train.init_from`,
+  fresh optimizer moments) and trains to the budgets below on freshly generated
+  demos of the same seed; `--time_budget` stops it in time to evaluate.
+  """
+  c = gpu_config()
+  for kind in ("planner", "tsr", "idm"):
+    c[kind].train.init_from = f"{PRETRAINED}/{kind}"
+  c.planner.train.num_steps = 10000
+  c.tsr.train.num_steps = 1000
+  c.idm.train.num_steps = 8000
+  return c
+
+
 CONFIGS = {"quick": quick_config, "gpu": gpu_config, "gpu_long": gpu_long_config,
+           "gpu_more": gpu_more_config,
            "cliport_quick": cliport_quick_config, "cliport_gpu": cliport_gpu_config}
 
 

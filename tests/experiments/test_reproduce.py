@@ -157,11 +157,11 @@ def test_data_process_gets_its_xla_flags(tmp_path, monkeypatch):
 
 
 def test_memory_fractions_split_by_need():
-  # planner 4 + tsr 2.5 + idm 1 + eval_compile 1 = 8.5 shares of 0.9
+  # planner 4 + tsr 2.5 + idm 1 + eval_compile 2.5 = 10 shares of 0.9
   f = reproduce.memory_fractions(["planner", "tsr", "idm", "eval_compile"])
-  assert f["planner"] == pytest.approx(0.9 * 4 / 8.5)
-  assert f["tsr"] == pytest.approx(0.9 * 2.5 / 8.5)
-  assert f["idm"] == f["eval_compile"] == pytest.approx(0.9 / 8.5)
+  assert f["planner"] == pytest.approx(0.36)
+  assert f["tsr"] == f["eval_compile"] == pytest.approx(0.225)
+  assert f["idm"] == pytest.approx(0.09)
   assert sum(f.values()) == pytest.approx(0.9)
   assert reproduce.memory_fractions(["planner"]) == {}
 

@@ -77,3 +77,30 @@ def test_deadline_stops_at_a_checkpoint_and_the_rerun_finishes(tmp_path, helpers
   done = train_and_evaluate(_cfg(helpers, 4), str(tmp_path / "run"), model=_model(helpers),
                             episodes=data)
   assert int(done.step) == 4
+
+
+def test_warm_start_from_exported_params(tmp_path, helpers):
+  """`train.init_from`: a fresh run starts at the export's step from its (bf16) params."""
+  import ml_dtypes
+  from unipi_jax.eval import pretrained
+  data = helpers.episodes()
+  first = train_and_evaluate(_cfg(helpers, 2), str(tmp_path / "a"), model=_model(helpers),
+                             episodes=data)
+  pretrained.write_params(str(tmp_path / "export"), first.ema_params, step=2)
+  c = _cfg(helpers, 2)
+  c.train.init_from = str(tmp_path / "export")
+  same = train_and_evaluate(c, str(tmp_path / "b"), model=_model(helpers), episodes=data)
+  assert int(same.step) == 2    # already at num_steps: no update taken
+  bf16 = lambda x: np.asarray(x).astype(ml_dtypes.bfloat16).astype(np.float32)
+  jax.tree.map(lambda got, want: np.testing.assert_array_equal(np.asarray(got), bf16(want)),
+               same.params, first.ema_params)
+  c = _cfg(helpers, 4)
+  c.train.init_from = str(tmp_path / "export")
+  more = train_and_evaluate(c, str(tmp_path / "c"), model=_model(helpers), episodes=data)
+  assert int(more.step) == 4
+  moved = jax.tree.leaves(jax.tree.map(lambda a, b: float(np.abs(np.asarray(a) - bf16(b)).max()),
+                                       more.params, first.ema_params))
+  assert max(moved) > 0
+  c.train.init_from = str(tmp_path / "nowhere")
+  with pytest.raises(ValueError, match="nowhere.*holds no exported parameters"):
+    train_and_evaluate(c, str(tmp_path / "d"), model=_model(helpers), episodes=data)

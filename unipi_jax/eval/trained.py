@@ -14,6 +14,7 @@ network was built for in meta.json when it starts.
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import os
@@ -128,6 +129,17 @@ def _shapes(workdir, frame_shape):
   return frame_shape, (text[-1] if text else None)
 
 
+def portable(config):
+  """`config` for this machine: cuDNN attention (a GPU-only kernel of the same
+  function) becomes XLA attention on other backends; the weights do not change."""
+  overrides = config.get("model", {}).get("overrides", {})
+  if overrides.get("attention_impl") == "cudnn" and jax.default_backend() != "gpu":
+    config = copy.deepcopy(config)
+    with config.unlocked():
+      config.model.overrides.attention_impl = None
+  return config
+
+
 def load_trained(workdir: str, *, frame_shape=None, step: Optional[int] = None, ema: bool = True,
                  abstract: bool = False) -> Trained:
   """The network of `workdir` with its EMA (or raw, `ema=False`) params at `step` (latest).
@@ -138,7 +150,7 @@ def load_trained(workdir: str, *, frame_shape=None, step: Optional[int] = None, 
   run's config.json and tokenizer, written when training starts. A folder of
   shipped weights holds EMA parameters only.
   """
-  config = checkpoint.read_config(workdir)
+  config = portable(checkpoint.read_config(workdir))
   tokenizer = _tokenizer(workdir, config)
   model = networks.build_model(config, tokenizer.vocab_size if tokenizer is not None else 0)
   frame_shape, text_dim = _shapes(workdir, frame_shape)

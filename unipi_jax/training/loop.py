@@ -25,6 +25,7 @@ from tqdm.auto import tqdm
 
 from unipi_jax import locks
 from unipi_jax.data import store
+from unipi_jax.eval import pretrained
 from unipi_jax.training import batches, checkpoint, inputs as inputs_lib, networks, sharding
 from unipi_jax.training import steps as steps_lib, videos
 from unipi_jax.training.metrics import MetricBuffer, MetricWriter, NonFiniteError
@@ -99,7 +100,29 @@ def initial_state(run, manager, dataset_sha256=None):
           f"trained on ({old[:12]}); point data.dir at that dataset, or use another workdir")
     return state, position, manager
   init = jax.jit(run.init_fn, out_shardings=run.state_shardings)
-  return init(jax.random.PRNGKey(run.config.seed)), data_position(run.config, 0, run.inputs), manager
+  state = init(jax.random.PRNGKey(run.config.seed))
+  folder = run.config.train.get("init_from", "")
+  if not folder:
+    return state, data_position(run.config, 0, run.inputs), manager
+  state, step = warm_start(state, folder, run.abstract_state.params, run.state_shardings)
+  print(f"[train] parameters from {folder} (step {step}); fresh optimizer state", file=sys.stderr,
+        flush=True)
+  return state, data_position(run.config, step, run.inputs, dataset_sha256), manager
+
+
+def warm_start(state, folder, abstract_params, shardings):
+  """`state` with params and EMA params read from an exported folder, at its step.
+
+  The optimizer state stays fresh (an export holds no moments). Raises
+  ValueError naming the file when the folder is not an export of this network.
+  """
+  flat, step = pretrained.read_params(folder, expected=abstract_params)
+  host = pretrained.like(flat, abstract_params, put=lambda a, s: np.asarray(a, s.dtype))
+  params = jax.device_put(host, shardings.params)
+  ema = jax.device_put(host, shardings.ema_params)
+  opt_state = jax.jit(state.tx.init, out_shardings=shardings.opt_state)(params)
+  return state.replace(step=jax.device_put(np.asarray(step, state.step.dtype), shardings.step),
+                       params=params, ema_params=ema, opt_state=opt_state), step
 
 
 POSITIVE_KEYS = ("train.batch_size", "train.max_to_keep", "video.num_frames", "video.stride",
