@@ -90,7 +90,8 @@ def test_warm_start_from_exported_params(tmp_path, helpers):
   c = _cfg(helpers, 2)
   c.train.init_from = str(tmp_path / "export")
   same = train_and_evaluate(c, str(tmp_path / "b"), model=_model(helpers), episodes=data)
-  assert int(same.step) == 2    # already at num_steps: no update taken
+  assert int(same.step) == 2    # already at num_steps: no update taken, the state saved as is
+  assert checkpoint.make_manager(str(tmp_path / "b"), c).latest_step() == 2
   bf16 = lambda x: np.asarray(x).astype(ml_dtypes.bfloat16).astype(np.float32)
   jax.tree.map(lambda got, want: np.testing.assert_array_equal(np.asarray(got), bf16(want)),
                same.params, first.ema_params)

@@ -309,6 +309,8 @@ def _train(config, workdir, overwrite, model, episodes, deadline=None):
         t_eval = time.perf_counter()
         evaluator(state, done, writer)
         t0 += time.perf_counter() - t_eval      # keep evaluation out of steps_per_s
+    if manager.latest_step() is None:   # warm-started at num_steps: saved as it is, loadable
+      checkpoint.save(manager, state, config, data_position(config, start, run.inputs, data_id))
   finally:
     bar.close()
     manager.wait_until_finished()
