@@ -1,0 +1,77 @@
+"""The shipped weights (pretrained/paint_place): they load, and the planner plans from them on a CPU."""
+import json
+import os
+import shutil
+
+import jax
+import numpy as np
+import pytest
+
+from unipi_jax.eval import agent, load_trained, pretrained
+from unipi_jax.eval import workdir as workdir_lib
+from unipi_jax.planning import SampleConfig
+
+SHIPPED = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),
+                       "pretrained", "paint_place")
+
+
+def _provenance():
+  with open(os.path.join(SHIPPED, pretrained.PROVENANCE_FILE)) as f:
+    return json.load(f)
+
+
+def test_shipped_folder_is_complete_and_small():
+  prov = _provenance()
+  for key in ("commit", "command", "card", "date", "table", "models"):
+    assert prov[key], key
+  assert len(prov["commit"]) == 40
+  total = 0
+  for kind in pretrained.MODELS:
+    folder = os.path.join(SHIPPED, kind)
+    assert pretrained.is_exported(folder), folder
+    for name in os.listdir(folder):
+      size = os.path.getsize(os.path.join(folder, name))
+      assert size <= 16 * 2 ** 20, name   # files of at most 16 MiB
+      total += size
+  assert total <= 48 * 10 ** 6
+  assert os.path.exists(os.path.join(SHIPPED, pretrained.RESULTS_FILE))
+
+
+@pytest.mark.slow
+def test_shipped_planner_plans_a_scene_on_the_cpu():
+  """The shipped planner keeps the scene: its plan's static pixels stay those of the observation
+  (a network of random weights would paint noise), and the arm moves between plan frames."""
+  env = workdir_lib.env_from_dataset(os.path.join(SHIPPED, "data"))
+  frame_shape = (env.config.height, env.config.width, 3)
+  prov = _provenance()
+  models = {k: load_trained(os.path.join(SHIPPED, k), frame_shape=frame_shape)
+            for k in pretrained.MODELS}
+  for kind in pretrained.MODELS:
+    assert models[kind].step == prov["models"][kind]["step"]
+  goal = np.asarray(env.goal_table("seen")[0])
+  state = jax.jit(env.reset)(jax.random.PRNGKey(3), goal)
+  first = np.asarray(jax.jit(env.render)(state))
+  ev = prov["eval"]   # the sampling the shipped table was measured with
+  plan = agent.host_planner(models["planner"], models["tsr"],
+                            SampleConfig(num_steps=ev["num_steps"], guidance_weight=ev["guidance_weight"]),
+                            SampleConfig(num_steps=ev["tsr_num_steps"],
+                                         guidance_weight=ev["tsr_guidance_weight"]),
+                            frame_stride=models["idm"].config.idm.frame_gap)
+  video = plan(first, env.instruction(goal), seed=0)
+  assert video.shape == (models["tsr"].config.video.num_frames,) + frame_shape
+  diff = np.abs(video.astype(np.int16) - first.astype(np.int16)).max(-1)   # [T, H, W]
+  # measured: median 7/255 (the table and the far objects stay put; 16 with 4 + 2 sampling
+  # steps, about 100 for random weights), 16% of one frame's pixels changed by > 60 (the arm)
+  assert np.median(diff) <= 10, np.median(diff)
+  assert (diff > 60).mean(axis=(1, 2)).max() > 0.01     # something (the arm) moves
+
+
+def test_corrupt_shipped_file_is_named(tmp_path):
+  folder = tmp_path / "idm"
+  shutil.copytree(os.path.join(SHIPPED, "idm"), folder)
+  name = sorted(f for f in os.listdir(folder) if f.endswith(".npz"))[0]
+  data = bytearray((folder / name).read_bytes())
+  data[len(data) // 3] ^= 0x55
+  (folder / name).write_bytes(bytes(data))
+  with pytest.raises(ValueError, match=f"{name} is corrupt"):
+    load_trained(str(folder), frame_shape=(48, 64, 3))
