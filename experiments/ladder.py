@@ -2,6 +2,7 @@
 
   python -m experiments.ladder --workdir DIR [--rungs replay,sensitivity,idm,planner]
       [--episodes N] [--batch B] [--planner_episodes N] [--splits seen,novel]
+  python -m experiments.ladder --pretrained [DIR] ...   # the shipped weights -> runs/pretrained_ladder
 
 Rungs (unipi_jax.eval.ladder): replay (the demos' plan-level labels through the
 executor), sensitivity (replay under joint noise and tip bias: table + PNG), idm
@@ -12,17 +13,26 @@ main job's report lists) and prints the lines.
 """
 import argparse
 import json
+import os
 import sys
 
 from experiments.cli import run_main
-from unipi_jax.eval import ladder
+from unipi_jax.eval import ladder, pretrained
 from unipi_jax.planning import SampleConfig
+
+
+DEFAULT_PRETRAINED = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                                  "pretrained", "paint_place")
+PRETRAINED_OUT = os.path.join("runs", "pretrained_ladder")
 
 
 def parse_args(argv):
   p = argparse.ArgumentParser(prog="python -m experiments.ladder", description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
-  p.add_argument("--workdir", required=True)
+  p.add_argument("--workdir", default=None)
+  p.add_argument("--pretrained", nargs="?", const=DEFAULT_PRETRAINED, default=None, metavar="DIR",
+                 help=f"the shipped weights (default {DEFAULT_PRETRAINED}); the rows go to "
+                      f"{PRETRAINED_OUT}/ladder, the shipped folder is only read")
   p.add_argument("--rungs", default=",".join(ladder.RUNGS),
                  help=f"comma-separated subset of {ladder.RUNGS}")
   p.add_argument("--episodes", type=int, default=256, help="scenes per split")
@@ -43,6 +53,15 @@ def parse_args(argv):
 def main(argv=None):
   a = parse_args(sys.argv[1:] if argv is None else argv)
   rungs = ladder.check_rungs(a.rungs)   # before anything loads or compiles
+  if (a.workdir is None) == (a.pretrained is None):
+    raise ValueError("give --workdir DIR (a main-job workdir) or --pretrained [DIR], not both")
+  if a.pretrained is not None:
+    if not pretrained.is_exported(os.path.join(a.pretrained, "planner")):
+      raise FileNotFoundError(f"--pretrained {a.pretrained}: no planner/params.json (expected a "
+                              "folder written by experiments.export_pretrained)")
+    for k in ("data", "planner", "tsr", "idm"):
+      setattr(a, f"{k}_dir", getattr(a, f"{k}_dir") or os.path.join(a.pretrained, k))
+    a.workdir = PRETRAINED_OUT
   coarse = SampleConfig(a.guidance_coarse, "ddim", a.num_steps)
   tsr = SampleConfig(a.guidance_coarse if a.guidance_tsr is None else a.guidance_tsr, "ddim",
                      a.tsr_num_steps or a.num_steps)

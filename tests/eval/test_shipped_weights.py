@@ -75,3 +75,13 @@ def test_corrupt_shipped_file_is_named(tmp_path):
   (folder / name).write_bytes(bytes(data))
   with pytest.raises(ValueError, match=f"{name} is corrupt"):
     load_trained(str(folder), frame_shape=(48, 64, 3))
+
+
+def test_ladder_on_shipped_weights_checks_its_arguments(tmp_path):
+  from experiments import ladder as ladder_cli
+  with pytest.raises(ValueError, match="--workdir DIR .* or --pretrained"):
+    ladder_cli.main(["--rungs", "replay"])
+  with pytest.raises(ValueError, match="not both"):
+    ladder_cli.main(["--workdir", str(tmp_path), "--pretrained", SHIPPED])
+  with pytest.raises(FileNotFoundError, match="no planner/params.json"):
+    ladder_cli.main(["--pretrained", str(tmp_path)])

@@ -142,10 +142,7 @@ class AssemblingKitsEnv(base.CliportEnv):
 
   def colour_list(self, split=None):
     """Colour indices (into colours.NAMES) instructions of `split` (None: config.split) name."""
-    split = self.config.split if split is None else split
-    modes = colours.MODES if split == "all" else (split,)
-    names = {n for m in modes for n in colours.goal_colours(self.config.colour_set, m)}
-    return tuple(sorted(colours.index(sorted(names)).tolist()))
+    return colours.goal_indices(self.config.colour_set, self.config.split if split is None else split)
 
   def _goal_table(self, split):
     return np.asarray([(c, sh) for c in self.colour_list(split) for sh in shape_set(split)],

@@ -327,3 +327,35 @@ def to_frame(xy, origin, yaw):
   d = xy - origin
   c, s = jnp.cos(yaw), jnp.sin(yaw)
   return jnp.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], -1)
+
+
+class LanguageGoals:
+  """Host-side goals of a task whose own `language` module (the class attribute) defines them:
+  `goal_table(colour_indices)`, `goal_kinds(goals)`, `check_goals(goals, colour_indices)` and
+  `instruction_text(goal)`, over the colours of the task's `colour_set` (the seq tasks
+  stack-block-pyramid and tower-of-hanoi). Listed before CliportEnv among the bases."""
+  language = None
+
+  def colour_list(self, split=None):
+    """Colour indices (into colours.NAMES) instructions of `split` (None: config.split) name."""
+    return colours.goal_indices(self.config.colour_set, self.config.split if split is None else split)
+
+  def _goal_table(self, split):
+    return self.language.goal_table(self.colour_list(split))
+
+  def goal_kinds(self, goals):
+    """int32[B] index into GOAL_KINDS of goals int32[B, goal_size]."""
+    self.check_goals(goals)
+    return self.language.goal_kinds(np.asarray(goals).reshape(-1, self.goal_size))
+
+  def check_goals(self, goals):
+    """ValueError naming the first goal row that is not a goal of config.split (and why)."""
+    g = np.asarray(goals)
+    self.language.check_goals(g[None] if g.ndim == 1 else g, self.colour_list())
+
+  def instruction(self, goal):
+    """Instruction text of one goal int[goal_size] (CLIPort's template)."""
+    goal = np.asarray(goal)
+    self.check_goals(goal)
+    return self.language.instruction_text(goal)
+

@@ -49,3 +49,12 @@ def goal_colours(colour_set, mode):
 def index(names):
   """int32 indices into NAMES of colour names."""
   return np.asarray([NAMES.index(n) for n in names], np.int32)
+
+
+def goal_indices(colour_set, split):
+  """Sorted indices into NAMES of the colours instructions of `split` (a mode, or "all": the
+  union over MODES) may name."""
+  modes = MODES if split == "all" else (split,)
+  names = {n for m in modes for n in goal_colours(colour_set, m)}
+  return tuple(sorted(index(sorted(names)).tolist()))
+

@@ -105,9 +105,10 @@ class TowerOfHanoiConfig(base.CliportConfig):
                        f"block_block_collision={self.block_block_collision}, {len(self.markers)} markers)")
 
 
-class TowerOfHanoiEnv(base.CliportEnv):
+class TowerOfHanoiEnv(base.LanguageGoals, base.CliportEnv):
   """One move of the three-disk tower of Hanoi."""
   config_cls = TowerOfHanoiConfig
+  language = language
   GOAL_KINDS = language.GOAL_KINDS
   goal_size = language.GOAL_SIZE
 
@@ -115,34 +116,6 @@ class TowerOfHanoiEnv(base.CliportEnv):
     super().__init__(config)
     self._stand_mocap = int(self.scene.marker_mocap[0])
     self._disk_half = np.asarray(self.block_extents()[:, 2], np.float32)
-
-  # ---- goals (host) -------------------------------------------------------
-
-  def colour_list(self, split=None):
-    """Colour indices (into colours.NAMES) instructions of `split` (None: config.split) name."""
-    split = self.config.split if split is None else split
-    modes = colours.MODES if split == "all" else (split,)
-    names = {n for m in modes for n in colours.goal_colours(self.config.colour_set, m)}
-    return tuple(sorted(colours.index(sorted(names)).tolist()))
-
-  def _goal_table(self, split):
-    return language.goal_table(self.colour_list(split))
-
-  def goal_kinds(self, goals):
-    """int32[B] index into GOAL_KINDS (the disk the move takes) of goals int32[B, 2]."""
-    self.check_goals(goals)
-    return language.goal_kinds(np.asarray(goals).reshape(-1, self.goal_size))
-
-  def check_goals(self, goals):
-    """ValueError naming the first goal row that is not a goal of config.split (and why)."""
-    g = np.asarray(goals)
-    language.check_goals(g[None] if g.ndim == 1 else g, self.colour_list())
-
-  def instruction(self, goal):
-    """Instruction text of one goal int[2] (CLIPort's template)."""
-    goal = np.asarray(goal)
-    self.check_goals(goal)
-    return language.instruction_text(goal)
 
   # ---- reset --------------------------------------------------------------
 
