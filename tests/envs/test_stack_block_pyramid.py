@@ -128,3 +128,14 @@ def test_parity_with_mujoco(env, reset):
   model = copy.copy(env.mj_model)
   _, _, worst = _parity(model, states, 240, 320, model.camera(env.scene.camera).name)
   assert "box" in worst
+
+
+def test_demo_goals_take_every_step_equally_often():
+  # CLIPort's demos are whole six-step sequences: each step is 1/6 of them, the bottom row half
+  env = registry.make("stack-block-pyramid-seq-seen-colors")
+  goals = env.demo_goals(0, np.arange(6000))
+  env.check_goals(goals)
+  np.testing.assert_allclose(np.bincount(goals[:, 0], minlength=6) / 6000, 1 / 6, atol=0.02)
+  np.testing.assert_allclose(np.bincount(env.goal_kinds(goals)) / 6000, [0.5, 1 / 3, 1 / 6],
+                             atol=0.02)
+  np.testing.assert_array_equal(env.demo_goals(0, [17, 4]), goals[[17, 4]])

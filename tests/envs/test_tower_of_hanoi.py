@@ -110,3 +110,11 @@ def test_parity_with_mujoco(env, reset):
   model = copy.copy(env.mj_model)
   _, _, worst = _parity(model, states, 240, 320, model.camera(env.scene.camera).name)
   assert "cylinder" in worst and "box" in worst
+
+
+def test_demo_goals_take_every_move_equally_often():
+  env = registry.make("tower-of-hanoi-seq-seen-colors")
+  goals = env.demo_goals(1, np.arange(7000))
+  env.check_goals(goals)
+  np.testing.assert_allclose(np.bincount(goals[:, 0], minlength=7) / 7000, 1 / 7, atol=0.02)
+  np.testing.assert_array_equal(env.demo_goals(1, [9, 2]), goals[[9, 2]])

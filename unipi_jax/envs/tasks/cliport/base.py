@@ -359,3 +359,17 @@ class LanguageGoals:
     self.check_goals(goal)
     return self.language.instruction_text(goal)
 
+  def demo_goals(self, seed, indices):
+    """int32[B, G]: for each demo index a step (goal[0]) uniform over the steps, then a goal of
+    that step uniform, fixed by (seed, index) alone. CLIPort's demos are whole sequences, so
+    every step is equally frequent in them; goals uniform over the table would make steps
+    with fewer colour combinations (the pyramid's bottom row: 3% of its table) rare."""
+    idx = np.asarray(indices).reshape(-1)
+    steps = np.unique(self._goals[:, 0])
+    rows = []
+    for i in idx:
+      r = np.random.default_rng([int(seed), int(i)])
+      of_step = np.flatnonzero(self._goals[:, 0] == steps[r.integers(len(steps))])
+      rows.append(of_step[r.integers(len(of_step))])
+    return self._goals[np.asarray(rows, np.int64)].reshape(len(idx), self.goal_size)
+
