@@ -185,7 +185,9 @@ def gpu_more_config():
     c[kind].train.init_from = f"{PRETRAINED}/{kind}"
   c.planner.train.num_steps = 10000
   c.tsr.train.num_steps = 1000
-  c.idm.train.num_steps = 8000
+  # the shipped IDM solves every scene from the oracle's video (BUILD.md run 5, the ladder):
+  # no more updates (a run at or past num_steps is kept as it is)
+  c.idm.train.num_steps = 6000
   return c
 
 
