@@ -44,8 +44,8 @@ def test_shipped_planner_plans_a_scene_on_the_cpu():
   env = workdir_lib.env_from_dataset(os.path.join(SHIPPED, "data"))
   frame_shape = (env.config.height, env.config.width, 3)
   prov = _provenance()
-  models = {k: load_trained(os.path.join(SHIPPED, k), frame_shape=frame_shape)
-            for k in pretrained.MODELS}
+  # the frame shape comes from the shipped data manifest (the form BUILD.md shows)
+  models = {k: load_trained(os.path.join(SHIPPED, k)) for k in pretrained.MODELS}
   for kind in pretrained.MODELS:
     assert models[kind].step == prov["models"][kind]["step"]
   goal = np.asarray(env.goal_table("seen")[0])

@@ -23,6 +23,7 @@ from typing import Any, Optional
 import jax
 import jax.numpy as jnp
 
+from unipi_jax.data import store
 from unipi_jax.eval import pretrained
 from unipi_jax.text.tokenizer import Tokenizer
 from unipi_jax.training import checkpoint, networks
@@ -122,6 +123,11 @@ def _shapes(workdir, frame_shape):
   if os.path.exists(path):
     with open(path) as f:
       meta = json.load(f)
+  manifest = os.path.join(os.path.dirname(os.path.abspath(workdir)), "data", store.MANIFEST)
+  if frame_shape is None and meta is None and os.path.exists(manifest):
+    with open(manifest) as f:   # shipped weights: the frames of the data their run trained on
+      env_config = json.load(f)["config"]["env_config"]
+    frame_shape = (int(env_config["height"]), int(env_config["width"]), 3)
   if frame_shape is None and meta is None:
     raise ValueError(f"{workdir} has no {checkpoint.META_FILE}: pass frame_shape=(H, W, 3)")
   frame_shape = tuple(meta["frame_shape"]) if frame_shape is None else tuple(frame_shape)
