@@ -133,7 +133,8 @@ NON_NEGATIVE_KEYS = ("train.num_steps", "train.log_every", "train.checkpoint_eve
 
 
 def check_sizes(config):
-  """ValueError naming the first size key that is not a positive (or non-negative) int."""
+  """ValueError naming the first size key that is not a positive (or non-negative) int, or a
+  `train.init_from` that is not a folder of exported parameters."""
   for keys, low in ((POSITIVE_KEYS, 1), (NON_NEGATIVE_KEYS, 0)):
     for key in keys:
       node = config
@@ -143,6 +144,10 @@ def check_sizes(config):
         continue
       if isinstance(node, bool) or not isinstance(node, (int, np.integer)) or node < low:
         raise ValueError(f"{key}={node!r}; expected an int >= {low}")
+  folder = config.get("train", {}).get("init_from", "")
+  if folder and not pretrained.is_exported(folder):
+    raise ValueError(f"train.init_from={folder!r} holds no exported parameters (expected a folder "
+                     f"with {pretrained.INDEX_FILE}, written by experiments.export_pretrained)")
 
 
 def dataset_fingerprint(data_dir):
