@@ -127,6 +127,29 @@ class SpinEnv(TurnEnv):
   VERB = "spin"
 
 
+class NodEnv(TurnEnv):
+  """TurnEnv with a wider goal, [direction, steps, 7]: tasks of one dataset may differ in
+  goal size."""
+  VERB = "nod"
+  goal_size = 3
+
+  def goal_table(self, split=None):
+    t = super().goal_table(split)
+    return np.concatenate([t, np.full((len(t), 1), 7, np.int32)], 1)
+
+  def goal_kinds(self, goals):
+    return np.asarray(goals).reshape(-1, 3)[:, 0].astype(np.int32)
+
+  def instruction(self, goal):
+    return super().instruction(np.asarray(goal)[:2])
+
+  def check_goals(self, goals):
+    core.Env.check_goals(self, goals)
+    for i, (d, n, k) in enumerate(np.asarray(goals).reshape(-1, 3).tolist()):
+      if d not in (0, 1) or not 1 <= n <= 5 or k != 7:
+        raise ValueError(f"goal row {i} = {[d, n, k]}: expected [direction 0|1, steps 1..5, 7]")
+
+
 @dataclasses.dataclass(frozen=True)
 class TurnTestConfig(TurnConfig):
   """TurnConfig whose default split is the held-out one (4 or 5 steps)."""
@@ -138,7 +161,8 @@ class TurnTestEnv(TurnEnv):
   config_cls = TurnTestConfig
 
 
-TINY_TASKS = {"tiny_turn": TurnEnv, "tiny_spin": SpinEnv, "tiny_turn_test": TurnTestEnv}
+TINY_TASKS = {"tiny_turn": TurnEnv, "tiny_spin": SpinEnv, "tiny_turn_test": TurnTestEnv,
+              "tiny_nod": NodEnv}
 
 
 @pytest.fixture(scope="module")

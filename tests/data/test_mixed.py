@@ -153,3 +153,20 @@ def test_preview_shows_the_first_episode_of_each_task(mixed_dir, tmp_path):
   # GIF writer merges identical frames, so the frame count is not checked)
   assert frames[0].shape[1] == 2 * (16 * 3 + 4)
   assert frames[0].shape[0] == 12 * 3 + (11 * 4 + 4) + 4   # the tile, its 4-line caption, border
+
+
+def test_tasks_with_goals_of_different_sizes_share_one_dataset(tiny_tasks, tmp_path):
+  # turn: goals [d, n]; nod: [d, n, 7]; stored padded with -1 to 3 columns
+  out = str(tmp_path / "data")
+  generate_data.main(["--task", "tiny_turn,tiny_nod", "--episodes", "4", "--out", out, *ARGS])
+  m = store.load_manifest(out)
+  assert m["config"]["goal_width"] == 3
+  assert {t: m["tasks"][t]["goal_size"] for t in m["tasks"]} == {"tiny_turn": 2, "tiny_nod": 3}
+  data = dataset.DemoDataset.open(out).load()
+  assert data["goal"].shape == (4, 3)
+  for task, text, goal in zip(data["task"], data["instruction"], data["goal"]):
+    size = m["tasks"][task]["goal_size"]
+    if size == 2:
+      assert goal[2] == -1
+    assert text == registry.make(task, height=12, width=16).instruction(goal[:size])
+

@@ -158,17 +158,24 @@ def host_batch(batch_fn, key, goal_fn, start, count, batch_size):
   return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
-def to_shard(arrays, seed, start, frame_stride=1, *, instruction, width=64, task=None):
+def to_shard(arrays, seed, start, frame_stride=1, *, instruction, width=64, task=None,
+             goal_width=None):
   """Adds instruction text (``instruction(goal) -> str``, stored as '<U{width}'), seed and
   episode index, and with ``task`` the task name of every episode; keeps every
-  ``frame_stride``-th frame/qpos."""
+  ``frame_stride``-th frame/qpos. ``goal_width`` pads the stored goals with -1 to that
+  many columns (the tasks of a mixed dataset have goals of different sizes)."""
   n = arrays["goal"].shape[0]
   arrays = dict(arrays, frames=arrays["frames"][:, ::frame_stride],
                 qpos=arrays["qpos"][:, ::frame_stride])
   text = [instruction(g) for g in arrays["goal"]]
+  goal = arrays["goal"].astype(np.int32)
+  if goal_width is not None:
+    if goal_width < goal.shape[1]:
+      raise ValueError(f"goal_width={goal_width} is narrower than the goals ({goal.shape[1]})")
+    goal = np.pad(goal, ((0, 0), (0, goal_width - goal.shape[1])), constant_values=-1)
   out = dict(arrays, instruction=np.array(text, f"<U{width}"),
              seed=np.full(n, seed, np.int64), episode=np.arange(start, start + n, dtype=np.int64),
-             goal=arrays["goal"].astype(np.int32), success=arrays["success"].astype(bool))
+             goal=goal, success=arrays["success"].astype(bool))
   if task is not None:
     out["task"] = np.full(n, task, f"<U{TASK_WIDTH}")
   return out
@@ -191,12 +198,13 @@ def generate(env_name, split, episodes, out_dir, resolution=(48, 64), seed=0, *,
 
 def write_episodes(env, env_name, split, episodes, out_dir, seed=0, *, batch_size=64,
                    episodes_per_shard=1024, overwrite=False, progress=True, compress=True,
-                   frame_stride=1, task=None, width=None):
+                   frame_stride=1, task=None, width=None, goal_width=None):
   """``generate`` for an already built env (its compiled batch function is reused).
 
   ``split`` None draws from ``env.config.split``. ``task`` (a mixed dataset's part) stores the
   task name in every episode; ``width`` fixes the instruction strings' '<U' width (default
-  `instruction_width([env])`).
+  `instruction_width([env])`); ``goal_width`` pads the stored goals with -1 to that many
+  columns (recorded with the env's own ``goal_size`` in the manifest's config).
   """
   length = getattr(env.config, "episode_length", 0)   # a bare scene has none (nor an oracle)
   env.check_demo_length(length)
@@ -217,11 +225,14 @@ def write_episodes(env, env_name, split, episodes, out_dir, seed=0, *, batch_siz
     config["split_seed"] = env.config.split_seed
   if task is not None:
     config["task"] = task
+  if goal_width is not None:
+    config.update(goal_width=int(goal_width), goal_size=int(env.goal_size))
 
   def make_shard(index, n):
     start = index * episodes_per_shard
     return to_shard(host_batch(batch_fn, key, goal_fn, start, n, batch_size), seed, start,
-                    frame_stride, instruction=env.instruction, width=width, task=task)
+                    frame_stride, instruction=env.instruction, width=width, task=task,
+                    goal_width=goal_width)
 
   return writer.write_dataset(out_dir, make_shard, env=env_name, split=split, config=config,
                               episodes=episodes, episodes_per_shard=episodes_per_shard,

@@ -12,7 +12,9 @@ Layout of a mixed dataset directory::
 
 Each task's episodes are generated batched with the task env's own jitted batch
 function (every task has its own MJX model), resumably and atomically like any
-dataset; every episode stores its task name ("task", '<U64'). The top manifest
+dataset; every episode stores its task name ("task", '<U64') and its goal padded with -1
+to the widest goal of the tasks (config "goal_width"; each task's manifest config has
+its own "goal_size": a goal is ``goal[:goal_size]``). The top manifest
 is written last (its first version, incomplete, marks the run), so a reader sees
 a mixed dataset only once every task is complete, and `DemoDataset` reads it
 like any other: the shard entries name files under tasks/<task>/.
@@ -77,7 +79,7 @@ def generate_mixed(tasks, episodes, out_dir, resolution=(48, 64), seed=0, *, spl
 def _task_summary(name, m):
   return {"dir": f"{TASKS_DIR}/{name}", "episodes": m["episodes"], "split": m["split"],
           "success_rate": m.get("success_rate"), "env_config": m["config"]["env_config"],
-          "num_shards": m["num_shards"]}
+          "num_shards": m["num_shards"], "goal_size": m["config"].get("goal_size")}
 
 
 def write_mixed(envs, episodes, out_dir, seed=0, *, split=None, batch_size=64,
@@ -98,10 +100,11 @@ def write_mixed(envs, episodes, out_dir, seed=0, *, split=None, batch_size=64,
     raise ValueError(f"episodes={episodes} leaves none for task(s) {empty}; expected at least "
                      f"{len(tasks)} (one per task)")
   width = generate.instruction_width(envs.values())
+  goal_width = max(int(env.goal_size) for env in envs.values())
   vocab = sorted(set(vocabulary(envs.values())) | set(extra_vocabulary))
   config = {"seed": seed, "tasks": tasks, "episodes_per_task": counts, "compress": compress,
-            "frame_stride": frame_stride, "instruction_width": width, "split": split,
-            "episode_length": envs[tasks[0]].config.episode_length}
+            "frame_stride": frame_stride, "instruction_width": width, "goal_width": goal_width,
+            "split": split, "episode_length": envs[tasks[0]].config.episode_length}
   os.makedirs(out_dir, exist_ok=True)
   with locks.DirLock(out_dir, "mixed dataset being written"):
     path = os.path.join(out_dir, store.MANIFEST)
@@ -122,7 +125,8 @@ def write_mixed(envs, episodes, out_dir, seed=0, *, split=None, batch_size=64,
       parts[t] = generate.write_episodes(
           envs[t], t, split, counts[t], os.path.join(out_dir, TASKS_DIR, t), seed,
           batch_size=batch_size, episodes_per_shard=episodes_per_shard, overwrite=overwrite,
-          progress=progress, compress=compress, frame_stride=frame_stride, task=t, width=width)
+          progress=progress, compress=compress, frame_stride=frame_stride, task=t, width=width,
+          goal_width=goal_width)
     manifest = _combine(start, parts, vocab)
     atomic.write_json(os.path.join(out_dir, store.SPLIT),
                       {"tasks": {t: store.read_json(os.path.join(out_dir, TASKS_DIR, t, store.SPLIT))
