@@ -12,7 +12,8 @@
 # `--` runs beside the job (e.g. an oracle-success measurement); its output goes
 # to $OUT/extra.log. With EXPORT_COMMIT set, the trained weights are then exported
 # (experiments.export_pretrained, provenance: that commit, this command, the card)
-# and come back as $OUT/pretrained.tar.part-* (15 MiB pieces; `cat` them into tar).
+# and come back as $OUT/pretrained.tar.part-* (15 MiB pieces; `cat` them into tar), with the
+# workdir's progress.json (which `gpu_more` on a fresh machine continues).
 # REPRODUCE_ARGS adds arguments to reproduce (e.g. --evaluate_paused, --config.eval.episodes=64).
 set -uo pipefail
 CONFIG=${1:?config}; BUDGET=${2:?seconds}; WORKDIR=${3:-runs/gpu}
@@ -25,6 +26,10 @@ if ls .whl/*.whl >/dev/null 2>&1; then
   export PYTHONPATH=/tmp/site:$PWD
 fi
 export PYTHONUNBUFFERED=1
+# gpu_more continues the shipped run on a fresh machine: so does its success-against-time log
+if [ "$CONFIG" = gpu_more ] && [ ! -e "$WORKDIR/progress.json" ] && [ -e pretrained/paint_place/progress.json ]; then
+  cp pretrained/paint_place/progress.json "$WORKDIR/progress.json"
+fi
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.log"
 nvidia-smi --query-gpu=timestamp,utilization.gpu,memory.used --format=csv,noheader -l 5 \
   >> "$OUT/gpu.log" 2>&1 &
@@ -48,6 +53,7 @@ if [ -n "${EXPORT_COMMIT:-}" ] && [ "$RC" = 0 ]; then
     --commit "$EXPORT_COMMIT" --card "$CARD" \
     --command "python -m experiments.reproduce --workdir $WORKDIR --config $CONFIG --time_budget $BUDGET ${REPRODUCE_ARGS:-}" \
     > "$OUT/export.log" 2>&1 \
+    && cp "$WORKDIR/progress.json" /tmp/pretrained/paint_place/ \
     && tar cf - -C /tmp/pretrained paint_place | split -b 15m - "$OUT/pretrained.tar.part-"
 fi
 ( cd "$WORKDIR" && tar czf "$OUT/bundle.tar.gz" --ignore-failed-read \
