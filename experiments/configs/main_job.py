@@ -188,6 +188,10 @@ def gpu_more_config():
   # the shipped IDM solves every scene from the oracle's video (BUILD.md run 5, the ladder):
   # no more updates (a run at or past num_steps is kept as it is)
   c.idm.train.num_steps = 6000
+  # open and closed loop side by side (replanning every 5 plan actions, 200 scenes per split)
+  c.eval.closed_replan_every = 5
+  c.eval.closed_episodes = 200
+  c.eval_reserve_s = 200.0
   return c
 
 

@@ -85,3 +85,25 @@ def test_ladder_on_shipped_weights_checks_its_arguments(tmp_path):
     ladder_cli.main(["--workdir", str(tmp_path), "--pretrained", SHIPPED])
   with pytest.raises(FileNotFoundError, match="no planner/params.json"):
     ladder_cli.main(["--pretrained", str(tmp_path)])
+
+
+def test_gpu_more_networks_take_the_shipped_weights(monkeypatch):
+  """The `gpu_more` main job warm-starts each model from the shipped folder: its networks (built
+  from the main job's config, not the shipped config.json) have the shipped parameters' shapes."""
+  monkeypatch.chdir(os.path.dirname(os.path.dirname(SHIPPED)))   # its paths are the repo root's
+  from experiments import reproduce
+  from unipi_jax.eval import trained
+  from unipi_jax.training import networks
+  from unipi_jax.training.optim import make_optimizer
+  c = reproduce.load_config("gpu_more")
+  for kind in pretrained.MODELS:
+    config = trained.portable(reproduce.training_config(c, kind, ""))
+    folder = config.train.init_from
+    assert os.path.abspath(folder) == os.path.join(SHIPPED, kind)
+    tokenizer = trained._tokenizer(folder, config)
+    model = networks.build_model(config, tokenizer.vocab_size if tokenizer is not None else 0)
+    init = networks.make_init_fn(model, make_optimizer(config),
+                                 networks.example_inputs(config, (48, 64, 3), None))
+    shapes = jax.eval_shape(init, jax.random.PRNGKey(0))
+    _, step = pretrained.read_params(folder, expected=shapes.params)   # raises on any mismatch
+    assert step == _provenance()["models"][kind]["step"]
