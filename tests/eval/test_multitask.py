@@ -105,3 +105,16 @@ def test_a_test_task_word_outside_the_vocabulary_is_named(tiny_tasks):
   with pytest.raises(ValueError, match=r"TurnTestEnv \(planner run\).*word\(s\) \['4'\]"):
     policies.check_vocabulary(registry.make("tiny_turn_test", height=12, width=16),
                               {"planner": run})
+
+
+def test_concurrent_splits_give_the_sequential_results(workdir, tmp_path):
+  """harness.evaluate(concurrent=True) runs the splits in threads: same episodes, same outcomes."""
+  env = workdir_lib.task_env(os.path.join(workdir, "data"), "tiny_turn")   # splits train, test
+  fn = policies.oracle_episode_fn(env)
+  run = lambda name, c: harness.evaluate(fn, env, str(tmp_path / name), episodes=3, batch_size=3,
+                                         splits=("train", "test"), max_videos=0, bootstrap=0,
+                                         concurrent=c)
+  one, both = run("sequential", False), run("concurrent", True)
+  assert one["episodes"] == both["episodes"] and one["table"] == both["table"]
+  assert [e["instruction"] for e in both["episodes"]["test"]] != [
+      e["instruction"] for e in both["episodes"]["train"]]

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import os
 import time
+from concurrent import futures
 from typing import Callable, Optional
 
 import jax
@@ -59,7 +60,7 @@ def evaluate(episode_fn: Callable, env, out_dir: str, *, episodes: int,
              batch_size: int, seed: int = 0, encode: Callable = lambda g: {},
              splits=("seen", "novel"), settings: Optional[dict] = None, max_videos: int = 4,
              bootstrap: int = 1000, title: str = "UniPi evaluation",
-             stages=None) -> dict:
+             stages=None, concurrent: bool = False) -> dict:
   """Runs every split, writes results.json, report.md and GIFs; returns the results dict.
 
   Args:
@@ -77,16 +78,27 @@ def evaluate(episode_fn: Callable, env, out_dir: str, *, episodes: int,
     bootstrap: bootstrap resamples (0: off).
     stages: names of the progress flags for the failure breakdown of `Rollout.progress`
       (table per split); default `env.PROGRESS_STAGES`.
+    concurrent: run the splits in threads at once (same episodes and results): on a
+      2-core CPU, one jitted batch keeps about 1.25 cores busy, and two planner batches at
+      once took 42 s against 60 s one after the other (BUILD.md section 5).
   """
   if episodes < 1:
     raise ValueError(f"episodes={episodes}; expected >= 1")
   os.makedirs(out_dir, exist_ok=True)
   outcomes, kinds, per_episode, videos, seconds, progress = {}, {}, {}, {}, {}, {}
   has_plans = True
-  for i, split in enumerate(splits):
+  def one(i):
+    return run_split(episode_fn, env, splits[i], episodes=episodes, batch_size=batch_size,
+                     seed=seed + 1000 * i, encode=encode)
+
+  splits = tuple(splits)
+  if concurrent and len(splits) > 1:
+    with futures.ThreadPoolExecutor(len(splits)) as pool:
+      runs = list(pool.map(one, range(len(splits))))
+  else:
+    runs = [one(i) for i in range(len(splits))]
+  for split, (out, dt) in zip(splits, runs):
     name = "all" if split is None else split
-    out, dt = run_split(episode_fn, env, split, episodes=episodes,
-                        batch_size=batch_size, seed=seed + 1000 * i, encode=encode)
     outcomes[name], kinds[name] = out.success, env.goal_kinds(out.goal)
     per_episode[name] = [{"instruction": env.instruction(g), "success": bool(s)}
                          for g, s in zip(out.goal, out.success)]

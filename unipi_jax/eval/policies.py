@@ -253,8 +253,11 @@ def _builder(policy):
 def evaluate_workdir(workdir: str, options: Options = Options(), *, policy: str = "unipi",
                      episodes: int = 32, batch_size: int = 16, seed: int = 0,
                      out_dir: Optional[str] = None, splits=("seen", "novel"),
-                     max_videos: int = 4, dirs: Optional[dict] = None) -> dict:
+                     max_videos: int = 4, dirs: Optional[dict] = None,
+                     concurrent: bool = False) -> dict:
   """Evaluates `policy` on the environment of `workdir`/data; returns the results dict.
+
+  `concurrent` runs the splits at once in threads (`harness.evaluate`).
 
   The models are restored from `workdir`/{planner,tsr,idm} (or `dirs`
   overriding any of "data", "planner", "tsr", "idm"). Results go to `out_dir`
@@ -270,7 +273,7 @@ def evaluate_workdir(workdir: str, options: Options = Options(), *, policy: str 
   return harness.evaluate(
       built.episode_fn, env, out_dir or os.path.join(workdir, f"eval_{policy}"),
       episodes=episodes, batch_size=batch_size, seed=seed, encode=built.encode, splits=splits,
-      settings=settings, max_videos=max_videos, title=built.title)
+      settings=settings, max_videos=max_videos, title=built.title, concurrent=concurrent)
 
 
 def lower_workdir(workdir: str, options: Options = Options(), *, policy: str = "unipi",
