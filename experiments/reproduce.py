@@ -298,6 +298,20 @@ def eval_setup(c):
           dict(policy="unipi", episodes=e.episodes, batch_size=e.batch, seed=e.seed))
 
 
+def closed_loop_setup(c):
+  """(policy options, harness arguments) of the closed-loop evaluation (replanning every
+  `eval.closed_replan_every` plan actions, on the first `eval.closed_episodes` scenes when
+  > 0), or None when the config has none."""
+  if not c.eval.closed_replan_every > 0:
+    return None
+  options, args = eval_setup(c)
+  options = dataclasses.replace(options, execution=dataclasses.replace(
+      options.execution, replan_every=int(c.eval.closed_replan_every)))
+  if c.eval.closed_episodes > 0:
+    args["episodes"] = int(c.eval.closed_episodes)
+  return options, args
+
+
 def stage_eval(c, workdir):
   """Evaluates; returns the results, with how much compile time the persistent cache saved."""
   saved = []
@@ -318,13 +332,11 @@ def stage_eval(c, workdir):
   results["compile_s_saved_by_cache"] = float(sum(saved))
   if eval_tasks(c):
     return results
-  if c.eval.closed_replan_every > 0:
-    closed_options = dataclasses.replace(options, execution=dataclasses.replace(
-        options.execution, replan_every=int(c.eval.closed_replan_every)))
-    if c.eval.closed_episodes > 0:
-      args["episodes"] = int(c.eval.closed_episodes)
+  if closed_loop_setup(c) is not None:
+    closed_options, closed_args = closed_loop_setup(c)
     closed = policies.evaluate_workdir(workdir, closed_options, max_videos=c.eval.videos,
-                                       out_dir=os.path.join(workdir, "eval_unipi_closed"), **args)
+                                       out_dir=os.path.join(workdir, "eval_unipi_closed"),
+                                       **closed_args)
     results["closed_loop"] = {k: closed[k] for k in ("table", "settings", "markdown_table")}
   if c.eval.ladder:
     ladder.run_ladder(workdir, c.eval.ladder, episodes=c.eval.ladder_episodes,
@@ -344,19 +356,21 @@ def _wait_for(paths, timeout_s, poll_s=2.0):
 
 
 def stage_eval_compile(c, workdir, timeout_s=3600.0):
-  """Compiles the evaluation program into the persistent cache while the models train.
+  """Compiles the evaluation programs into the persistent cache while the models train.
 
   Waits until each training run has written its config and tokenizer (at its
-  start), then lowers the evaluation with parameter shapes only and compiles it.
+  start), then lowers the evaluation with parameter shapes only and compiles it:
+  the open-loop program, then the closed-loop one when the config has one.
   """
   need = [os.path.join(workdir, k, checkpoint.CONFIG_FILE) for k in train_stages(c)]
   need += [os.path.join(workdir, k, inputs_lib.TOKENIZER_FILE) for k in train_stages(c)
            if k != "idm"]
   _wait_for(need, timeout_s)
   t0 = time.perf_counter()
-  options, args = eval_setup(c)
-  policies.lower_workdir(workdir, options, **args).compile()
-  return _record(workdir, "eval_compile", {"compiled": True,
+  programs = [eval_setup(c)] + ([closed_loop_setup(c)] if closed_loop_setup(c) else [])
+  for options, args in programs:   # open loop first: the evaluation runs it first
+    policies.lower_workdir(workdir, options, **args).compile()
+  return _record(workdir, "eval_compile", {"compiled": True, "programs": len(programs),
                                            "seconds": time.perf_counter() - t0})
 
 

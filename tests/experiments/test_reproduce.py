@@ -62,6 +62,16 @@ def test_precompiled_evaluation_is_the_evaluated_program(workdir):
   assert shapes_only == restored
   other = dict(args, batch_size=args["batch_size"] + 1)
   assert policies.lower_workdir(workdir, options, abstract=True, **other).as_text() != shapes_only
+  # so is the closed-loop program (eval_compile compiles it after the open-loop one)
+  assert reproduce.closed_loop_setup(reproduce.load_config("quick", TINY)) is None
+  closed = reproduce.load_config("quick", TINY + ["--config.eval.closed_replan_every=5",
+                                                  "--config.eval.closed_episodes=3"])
+  c_options, c_args = reproduce.closed_loop_setup(closed)
+  assert c_options.execution.replan_every == 5 and c_args["episodes"] == 3
+  closed_text = policies.lower_workdir(workdir, c_options, abstract=True, **c_args).as_text()
+  assert closed_text == policies.lower_workdir(workdir, c_options, abstract=False,
+                                               **c_args).as_text()
+  assert closed_text != shapes_only
 
 
 @pytest.mark.slow
