@@ -184,9 +184,10 @@ def gpu_more_config():
   for kind in ("planner", "tsr", "idm"):
     c[kind].train.init_from = f"{PRETRAINED}/{kind}"
   c.planner.train.num_steps = 10000
-  c.tsr.train.num_steps = 1000
-  # the shipped IDM solves every scene from the oracle's video (BUILD.md run 5, the ladder):
-  # no more updates (a run at or past num_steps is kept as it is)
+  # the planner is the weak link (BUILD.md run 5, the ladder: the shipped IDM solves every
+  # scene from the oracle's video): it has the accelerator to itself. The TSR and IDM stay
+  # at their shipped steps (a run at or past num_steps is kept as it is)
+  c.tsr.train.num_steps = 600
   c.idm.train.num_steps = 6000
   # open and closed loop side by side (replanning every 5 plan actions, 200 scenes per split)
   c.eval.closed_replan_every = 5
