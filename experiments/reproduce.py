@@ -454,14 +454,20 @@ def check_multitask(c):
 
 
 def completed_report(workdir, name, c):
-  """The report path when `workdir` already holds the finished run of config `name` = `c`."""
+  """The report path when `workdir` already holds the finished run of config `name` = `c`.
+
+  A report of models that the time budget paused (`--evaluate_paused`) is not
+  finished: the same command then continues their training and reports again.
+  """
   path = os.path.join(workdir, REPORT_JSON)
   if not os.path.exists(path):
     return None
   with open(path) as f:
     old = json.load(f)
   same = old.get("config_name") == name and old.get("config") == json.loads(c.to_json())
-  return os.path.join(workdir, REPORT_MD) if same else None
+  paused = [k for k, v in old.get("stages", {}).items()
+            if isinstance(v, dict) and not v.get("complete", True)]
+  return os.path.join(workdir, REPORT_MD) if same and not paused else None
 
 
 def run(workdir, name="quick", overrides=(), time_budget=0.0, evaluate_paused=False,

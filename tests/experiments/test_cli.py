@@ -85,6 +85,15 @@ def test_reproduce_rerun_after_completion_changes_nothing(tmp_path, capsys):
   # another setting is a different run: not "complete"
   other = reproduce.load_config("quick", ["--config.eval.episodes=2"])
   assert reproduce.completed_report(str(tmp_path), "quick", other) is None
+  # a report of models the time budget paused (--evaluate_paused) is not finished: the same
+  # command continues their training
+  paused = dict(report, stages={"data": {"episodes": 16}, "idm": {"steps": 100, "complete": True},
+                                "planner": {"steps": 7, "num_steps": 20, "complete": False}})
+  (tmp_path / reproduce.REPORT_JSON).write_text(json.dumps(paused))
+  assert reproduce.completed_report(str(tmp_path), "quick", c) is None
+  paused["stages"]["planner"]["complete"] = True
+  (tmp_path / reproduce.REPORT_JSON).write_text(json.dumps(paused))
+  assert reproduce.completed_report(str(tmp_path), "quick", c) == str(tmp_path / reproduce.REPORT_MD)
 
 
 def _gone(pid):
