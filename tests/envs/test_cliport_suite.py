@@ -50,3 +50,22 @@ def test_reset_test_mode(name):
     assert set(np.asarray(st.task.extra["shown"]).tolist()) <= allowed
   else:
     assert C.NAMES[int(goal[0])] in C.TRAIN                      # seen colours in test mode
+
+
+def test_seen_unseen_variants_differ_only_in_their_config_defaults():
+  import dataclasses
+  from unipi_jax.envs.tasks.cliport import base
+  from unipi_jax.envs.tasks.put_block_in_bowl import env as pbb
+  seen, unseen = (registry.env_class(f"put-block-in-bowl-{s}-colors") for s in ("seen", "unseen"))
+  assert seen.__bases__ == unseen.__bases__ == (pbb.PutBlockInBowlEnv,)
+  assert (seen.__name__, seen.__module__) == ("PutBlockInBowlSeenColours", pbb.__name__)
+  a, b = seen.config_cls(), unseen.config_cls()
+  assert isinstance(a, pbb.PutBlockInBowlConfig) and (a.colour_set, b.colour_set) == ("seen", "unseen")
+  assert {k: v for k, v in dataclasses.asdict(a).items() if k != "colour_set"} == {
+      k: v for k, v in dataclasses.asdict(b).items() if k != "colour_set"}
+  with pytest.raises(dataclasses.FrozenInstanceError):
+    a.colour_set = "unseen"
+  with pytest.raises(ValueError, match=r"unknown config field\(s\) \['colour'\]"):
+    base.variant(pbb.PutBlockInBowlEnv, "Bad", "bad", colour="seen")
+  obj = registry.make_config("packing-unseen-google-objects-group")
+  assert obj.object_set == "unseen" and type(obj).__name__ == "PackingUnseenObjectsGroupConfig"

@@ -256,23 +256,10 @@ class AssemblingKitsEnv(base.CliportEnv):
     return jnp.stack([jnp.all(self.in_hole(state) | ~want), jnp.bool_(True)])
 
 
-@dataclasses.dataclass(frozen=True)
-class SeenColoursConfig(AssemblingKitsConfig):
-  """assembling-kits-seq-seen-colors: CLIPort's train colours in every mode."""
-  colour_set: str = "seen"
-
-
-@dataclasses.dataclass(frozen=True)
-class UnseenColoursConfig(AssemblingKitsConfig):
-  """assembling-kits-seq-unseen-colors: the eval colours in modes "val" and "test"."""
-  colour_set: str = "unseen"
-
-
-class AssemblingKitsSeqSeenColors(AssemblingKitsEnv):
-  """assembling-kits-seq-seen-colors."""
-  config_cls = SeenColoursConfig
-
-
-class AssemblingKitsSeqUnseenColors(AssemblingKitsEnv):
-  """assembling-kits-seq-unseen-colors."""
-  config_cls = UnseenColoursConfig
+AssemblingKitsSeqSeenColors = base.variant(
+    AssemblingKitsEnv, "AssemblingKitsSeqSeenColors",
+    "assembling-kits-seq-seen-colors: CLIPort's train colours in every mode", colour_set="seen")
+AssemblingKitsSeqUnseenColors = base.variant(
+    AssemblingKitsEnv, "AssemblingKitsSeqUnseenColors",
+    "assembling-kits-seq-unseen-colors: the eval colours in modes 'val' and 'test'",
+    colour_set="unseen")

@@ -373,3 +373,28 @@ class LanguageGoals:
       rows.append(of_step[r.integers(len(of_step))])
     return self._goals[np.asarray(rows, np.int64)].reshape(len(idx), self.goal_size)
 
+
+
+def variant(env_cls, name, doc, **defaults):
+  """The registered task `name`: a subclass of `env_cls` whose config has other defaults.
+
+  CLIPort's seen / unseen task pairs differ only in which colours or objects a
+  mode draws from (e.g. `colour_set="seen"`). Returns the Env subclass `name`,
+  defined in `env_cls`'s module, with `config_cls` the frozen subclass
+  `{name}Config` of `env_cls.config_cls` with `defaults` as its field defaults.
+  ValueError naming an unknown field.
+  """
+  base_cfg = env_cls.config_cls
+  fields = {f.name: f for f in dataclasses.fields(base_cfg)}
+  unknown = sorted(set(defaults) - set(fields))
+  if unknown:
+    raise ValueError(f"{name}: unknown config field(s) {unknown} of {base_cfg.__name__}; "
+                     f"expected some of {sorted(fields)}")
+  module = env_cls.__module__
+  cfg = dataclasses.make_dataclass(
+      f"{name}Config",
+      [(k, fields[k].type, dataclasses.field(default=v)) for k, v in defaults.items()],
+      bases=(base_cfg,), frozen=True, namespace={"__doc__": f"{doc}: {base_cfg.__name__} "
+                                                 f"with {defaults}.", "__module__": module})
+  return type(name, (env_cls,), {"__doc__": f"{doc}.", "config_cls": cfg, "__module__": module,
+                                 "__qualname__": name})

@@ -29,7 +29,6 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from unipi_jax.envs import scene
 from unipi_jax.envs.tasks.cliport import base, colours, packing
@@ -67,12 +66,6 @@ class PackingBoxesPairsConfig(base.CliportConfig):
     if big > min(cell):
       raise ValueError(f"box_inner_half={self.box_inner_half}: a cell {cell} must hold a block of "
                        f"half extent {big} either way round")
-
-
-@dataclasses.dataclass(frozen=True)
-class PackingBoxesPairsSeenConfig(PackingBoxesPairsConfig):
-  """packing-boxes-pairs-seen-colors: the train colours in every mode."""
-  colour_set: str = "seen"
 
 
 class PackingBoxesPairsEnv(base.CliportEnv):
@@ -141,11 +134,10 @@ class PackingBoxesPairsEnv(base.CliportEnv):
     return jnp.all(jnp.where(target, self.in_box(state), True)) & jnp.any(target)
 
 
-class PackingBoxesPairsUnseenColours(PackingBoxesPairsEnv):
-  """packing-boxes-pairs-unseen-colors: train colours in mode "train", eval colours otherwise."""
-  config_cls = PackingBoxesPairsConfig
-
-
-class PackingBoxesPairsSeenColours(PackingBoxesPairsEnv):
-  """packing-boxes-pairs-seen-colors: the train colours in every mode."""
-  config_cls = PackingBoxesPairsSeenConfig
+PackingBoxesPairsUnseenColours = base.variant(
+    PackingBoxesPairsEnv, "PackingBoxesPairsUnseenColours",
+    "packing-boxes-pairs-unseen-colors: train colours in mode 'train', eval colours otherwise",
+    colour_set="unseen")
+PackingBoxesPairsSeenColours = base.variant(
+    PackingBoxesPairsEnv, "PackingBoxesPairsSeenColours",
+    "packing-boxes-pairs-seen-colors: the train colours in every mode", colour_set="seen")

@@ -204,26 +204,15 @@ class PackingObjectsGroupEnv(PackingObjectsEnv):
     return self._finish(state, layout, goal, variant, jnp.asarray([0, 1]), jnp.asarray([True, True]), free)
 
 
-@dataclasses.dataclass(frozen=True)
-class _UnseenConfig(PackingObjectsConfig):
-  object_set: str = "unseen"
-
-
-class PackingSeenObjectsSeq(PackingObjectsSeqEnv):
-  """packing-seen-google-objects-seq."""
-  config_cls = PackingObjectsConfig
-
-
-class PackingUnseenObjectsSeq(PackingObjectsSeqEnv):
-  """packing-unseen-google-objects-seq."""
-  config_cls = _UnseenConfig
-
-
-class PackingSeenObjectsGroup(PackingObjectsGroupEnv):
-  """packing-seen-google-objects-group."""
-  config_cls = PackingObjectsConfig
-
-
-class PackingUnseenObjectsGroup(PackingObjectsGroupEnv):
-  """packing-unseen-google-objects-group."""
-  config_cls = _UnseenConfig
+PackingSeenObjectsSeq = base.variant(
+    PackingObjectsSeqEnv, "PackingSeenObjectsSeq",
+    "packing-seen-google-objects-seq", object_set="seen")
+PackingUnseenObjectsSeq = base.variant(
+    PackingObjectsSeqEnv, "PackingUnseenObjectsSeq",
+    "packing-unseen-google-objects-seq", object_set="unseen")
+PackingSeenObjectsGroup = base.variant(
+    PackingObjectsGroupEnv, "PackingSeenObjectsGroup",
+    "packing-seen-google-objects-group", object_set="seen")
+PackingUnseenObjectsGroup = base.variant(
+    PackingObjectsGroupEnv, "PackingUnseenObjectsGroup",
+    "packing-unseen-google-objects-group", object_set="unseen")

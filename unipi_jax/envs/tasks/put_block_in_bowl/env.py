@@ -61,12 +61,6 @@ class PutBlockInBowlConfig(base.CliportConfig):
       raise ValueError("put-block-in-bowl uses uniform cubes; expected objects=()")
 
 
-@dataclasses.dataclass(frozen=True)
-class PutBlockInBowlSeenConfig(PutBlockInBowlConfig):
-  """put-block-in-bowl-seen-colors: the train colours in every mode."""
-  colour_set: str = "seen"
-
-
 class PutBlockInBowlEnv(base.CliportEnv):
   """Put the blocks of one colour into bowls of another (see the module docstring)."""
   config_cls = PutBlockInBowlConfig
@@ -146,11 +140,10 @@ class PutBlockInBowlEnv(base.CliportEnv):
     return each & distinct & jnp.any(target)
 
 
-class PutBlockInBowlUnseenColours(PutBlockInBowlEnv):
-  """put-block-in-bowl-unseen-colors: train colours in mode "train", eval colours otherwise."""
-  config_cls = PutBlockInBowlConfig
-
-
-class PutBlockInBowlSeenColours(PutBlockInBowlEnv):
-  """put-block-in-bowl-seen-colors: the train colours in every mode."""
-  config_cls = PutBlockInBowlSeenConfig
+PutBlockInBowlUnseenColours = base.variant(
+    PutBlockInBowlEnv, "PutBlockInBowlUnseenColours",
+    "put-block-in-bowl-unseen-colors: train colours in mode 'train', eval colours otherwise",
+    colour_set="unseen")
+PutBlockInBowlSeenColours = base.variant(
+    PutBlockInBowlEnv, "PutBlockInBowlSeenColours",
+    "put-block-in-bowl-seen-colors: the train colours in every mode", colour_set="seen")

@@ -185,23 +185,10 @@ class StackBlockPyramidEnv(base.LanguageGoals, base.CliportEnv):
     return wp.at[jnp.asarray([1, 3]), 2].set(self.carry_height(state))
 
 
-@dataclasses.dataclass(frozen=True)
-class SeenColoursConfig(StackBlockPyramidConfig):
-  """stack-block-pyramid-seq-seen-colors: CLIPort's train colours in every mode."""
-  colour_set: str = "seen"
-
-
-@dataclasses.dataclass(frozen=True)
-class UnseenColoursConfig(StackBlockPyramidConfig):
-  """stack-block-pyramid-seq-unseen-colors: the eval colours in modes "val" and "test"."""
-  colour_set: str = "unseen"
-
-
-class StackBlockPyramidSeqSeenColors(StackBlockPyramidEnv):
-  """stack-block-pyramid-seq-seen-colors."""
-  config_cls = SeenColoursConfig
-
-
-class StackBlockPyramidSeqUnseenColors(StackBlockPyramidEnv):
-  """stack-block-pyramid-seq-unseen-colors."""
-  config_cls = UnseenColoursConfig
+StackBlockPyramidSeqSeenColors = base.variant(
+    StackBlockPyramidEnv, "StackBlockPyramidSeqSeenColors",
+    "stack-block-pyramid-seq-seen-colors: CLIPort's train colours in every mode", colour_set="seen")
+StackBlockPyramidSeqUnseenColors = base.variant(
+    StackBlockPyramidEnv, "StackBlockPyramidSeqUnseenColors",
+    "stack-block-pyramid-seq-unseen-colors: the eval colours in modes 'val' and 'test'",
+    colour_set="unseen")

@@ -182,23 +182,10 @@ class TowerOfHanoiEnv(base.LanguageGoals, base.CliportEnv):
     return jnp.stack([jnp.all(self.disks_ok(state)), jnp.bool_(True)])
 
 
-@dataclasses.dataclass(frozen=True)
-class SeenColoursConfig(TowerOfHanoiConfig):
-  """tower-of-hanoi-seq-seen-colors: CLIPort's train colours in every mode."""
-  colour_set: str = "seen"
-
-
-@dataclasses.dataclass(frozen=True)
-class UnseenColoursConfig(TowerOfHanoiConfig):
-  """tower-of-hanoi-seq-unseen-colors: the eval colours in modes "val" and "test"."""
-  colour_set: str = "unseen"
-
-
-class TowerOfHanoiSeqSeenColors(TowerOfHanoiEnv):
-  """tower-of-hanoi-seq-seen-colors."""
-  config_cls = SeenColoursConfig
-
-
-class TowerOfHanoiSeqUnseenColors(TowerOfHanoiEnv):
-  """tower-of-hanoi-seq-unseen-colors."""
-  config_cls = UnseenColoursConfig
+TowerOfHanoiSeqSeenColors = base.variant(
+    TowerOfHanoiEnv, "TowerOfHanoiSeqSeenColors",
+    "tower-of-hanoi-seq-seen-colors: CLIPort's train colours in every mode", colour_set="seen")
+TowerOfHanoiSeqUnseenColors = base.variant(
+    TowerOfHanoiEnv, "TowerOfHanoiSeqUnseenColors",
+    "tower-of-hanoi-seq-unseen-colors: the eval colours in modes 'val' and 'test'",
+    colour_set="unseen")
