@@ -195,9 +195,19 @@ def run_main_job_row(workdir, table, name, config_name, time_budget=0.0, unipi=N
                               "there first)")
     with open(path) as f:
       report = json.load(f)
-    if report.get("config_name") not in (config_name, f"{config_name}_long"):
+    # the run itself or its continuations (gpu_long, gpu_more: the same data, models and
+    # evaluation, more updates), evaluated on the same fresh scenes as the rows
+    if report.get("config_name") not in (config_name, f"{config_name}_long",
+                                         f"{config_name}_more"):
       raise ValueError(f"--unipi {unipi} holds a main job of config "
                        f"{report.get('config_name')!r}, not {config_name!r}")
+    want = reproduce.load_config(config_name, overrides).eval
+    got = report.get("config", {}).get("eval", {})
+    for key in ("seed", "episodes", "batch"):
+      if got.get(key) != want[key]:
+        raise ValueError(f"--unipi {unipi} was evaluated with eval.{key}={got.get(key)!r}; the "
+                         f"rows of config {config_name!r} use {want[key]!r} (the same fresh "
+                         "scenes are needed)")
     return dict(_report_fields(report), source=path)
   row_dir = os.path.join(workdir, f"table{table}", name)
   overrides = tuple(overrides) + ABLATIONS[name]

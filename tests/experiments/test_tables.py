@@ -100,3 +100,27 @@ def test_unknown_rows_and_baselines_are_errors(tmp_path):
   with pytest.raises(FileNotFoundError, match="no report.json"):
     tables.run_main_job_row(str(tmp_path), 1, "unipi", "quick", unipi=str(tmp_path))
   assert not os.listdir(tmp_path)
+
+
+def test_unipi_row_takes_a_continuation_on_the_same_scenes(tmp_path, monkeypatch):
+  from experiments import reproduce
+  monkeypatch.setattr(tables, "_report_fields", lambda report: {"table": report["table"]})
+  unipi = tmp_path / "gpu"
+  unipi.mkdir()
+
+  def write(name, **eval_changes):
+    c = reproduce.load_config(name)
+    for k, v in eval_changes.items():
+      c.eval[k] = v
+    report = {"config_name": name, "config": json.loads(c.to_json()), "table": name}
+    (unipi / reproduce.REPORT_JSON).write_text(json.dumps(report))
+
+  for name in ("gpu", "gpu_long", "gpu_more"):
+    write(name)
+    assert tables.run_main_job_row(str(tmp_path), 1, "unipi", "gpu", unipi=str(unipi))["table"] == name
+  write("quick")
+  with pytest.raises(ValueError, match="config 'quick', not 'gpu'"):
+    tables.run_main_job_row(str(tmp_path), 1, "unipi", "gpu", unipi=str(unipi))
+  write("gpu_more", seed=7)
+  with pytest.raises(ValueError, match="eval.seed=7; the rows of config 'gpu' use 100"):
+    tables.run_main_job_row(str(tmp_path), 1, "unipi", "gpu", unipi=str(unipi))
