@@ -332,8 +332,9 @@ def stage_eval(c, workdir):
   results["compile_s_saved_by_cache"] = float(sum(saved))
   if eval_tasks(c):
     return results
-  if closed_loop_setup(c) is not None:
-    closed_options, closed_args = closed_loop_setup(c)
+  closed_setup = closed_loop_setup(c)
+  if closed_setup is not None:
+    closed_options, closed_args = closed_setup
     closed = policies.evaluate_workdir(workdir, closed_options, max_videos=c.eval.videos,
                                        out_dir=os.path.join(workdir, "eval_unipi_closed"),
                                        **closed_args)
@@ -367,7 +368,7 @@ def stage_eval_compile(c, workdir, timeout_s=3600.0):
            if k != "idm"]
   _wait_for(need, timeout_s)
   t0 = time.perf_counter()
-  programs = [eval_setup(c)] + ([closed_loop_setup(c)] if closed_loop_setup(c) else [])
+  programs = [p for p in (eval_setup(c), closed_loop_setup(c)) if p is not None]
   for options, args in programs:   # open loop first: the evaluation runs it first
     policies.lower_workdir(workdir, options, **args).compile()
   return _record(workdir, "eval_compile", {"compiled": True, "programs": len(programs),

@@ -374,7 +374,6 @@ class LanguageGoals:
     return self._goals[np.asarray(rows, np.int64)].reshape(len(idx), self.goal_size)
 
 
-
 def variant(env_cls, name, doc, **defaults):
   """The registered task `name`: a subclass of `env_cls` whose config has other defaults.
 
