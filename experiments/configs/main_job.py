@@ -184,6 +184,10 @@ def gpu_more_config():
   for kind in ("planner", "tsr", "idm"):
     c[kind].train.init_from = f"{PRETRAINED}/{kind}"
   c.planner.train.num_steps = 10000
+  # half of the planner's clips start mid-episode (the shipped run: a quarter): the
+  # closed loop replans from mid-episode frames, which run 5's planner had seen too little
+  # of (BUILD.md, the closed loop on the shipped weights)
+  c.planner.video.random_start = 0.5
   # the planner is the weak link (BUILD.md run 5, the ladder: the shipped IDM solves every
   # scene from the oracle's video): it has the accelerator to itself. The TSR and IDM stay
   # at their shipped steps (a run at or past num_steps is kept as it is)
