@@ -69,3 +69,15 @@ def test_seen_unseen_variants_differ_only_in_their_config_defaults():
     base.variant(pbb.PutBlockInBowlEnv, "Bad", "bad", colour="seen")
   obj = registry.make_config("packing-unseen-google-objects-group")
   assert obj.object_set == "unseen" and type(obj).__name__ == "PackingUnseenObjectsGroupConfig"
+
+
+@pytest.mark.parametrize("name", ["put-block-in-bowl-seen-colors", "packing-boxes-pairs-unseen-colors",
+                                  "assembling-kits-seq-seen-colors", "stack-block-pyramid-seq-seen-colors",
+                                  "tower-of-hanoi-seq-unseen-colors"])
+def test_colour_tasks_reject_an_unknown_colour_set(name):
+  """The suite's base checks every colour task's colour_set, naming the config and the sets."""
+  assert registry.make_config(name, colour_set="full").colour_set == "full"
+  cls = type(registry.make_config(name)).__name__
+  with pytest.raises(ValueError, match=rf"{cls}\.colour_set='grey': expected one of "
+                                       r"\('seen', 'unseen', 'full'\)"):
+    registry.make_config(name, colour_set="grey")

@@ -107,8 +107,6 @@ class AssemblingKitsConfig(base.CliportConfig):
   def validate(self):
     super().validate()
     name = type(self).__name__
-    if self.colour_set not in ("seen", "unseen", "full"):
-      raise ValueError(f"{name}.colour_set={self.colour_set!r}: expected 'seen', 'unseen' or 'full'")
     if self.num_blocks != NUM_SLOTS or len(self.objects) != NUM_SLOTS or len(self.markers) != 1 + NUM_SLOTS:
       raise ValueError(f"{name}: the kit needs its {NUM_SLOTS} slots as objects and the board and "
                        f"{NUM_SLOTS} holes as markers (got num_blocks={self.num_blocks}, "

@@ -90,6 +90,10 @@ class CliportConfig(core.EnvConfig):
     super().validate()
     if self.split not in SPLITS:
       raise ValueError(f"{type(self).__name__}.split={self.split!r}: expected one of {SPLITS}")
+    colour_set = getattr(self, "colour_set", None)   # the tasks whose instructions name colours
+    if colour_set is not None and colour_set not in colours.COLOUR_SETS:
+      raise ValueError(f"{type(self).__name__}.colour_set={colour_set!r}: expected one of "
+                       f"{colours.COLOUR_SETS}")
     if self.episode_length < SCHEDULE_LENGTH:
       raise ValueError(f"{type(self).__name__}.episode_length={self.episode_length}: expected >= "
                        f"{SCHEDULE_LENGTH} (the oracle's schedule)")

@@ -57,8 +57,6 @@ class PackingBoxesPairsConfig(base.CliportConfig):
 
   def validate(self):
     super().validate()
-    if self.colour_set not in ("seen", "unseen", "full"):
-      raise ValueError(f"PackingBoxesPairsConfig.colour_set={self.colour_set!r}: expected 'seen' or 'unseen'")
     if self.num_blocks != N_BLOCKS or not self.with_box or len(self.objects) != N_BLOCKS:
       raise ValueError(f"packing-boxes-pairs needs num_blocks={N_BLOCKS}, a box and its block sizes")
     cell = (self.box_inner_half[0] / 2, self.box_inner_half[1])

@@ -52,8 +52,6 @@ class PutBlockInBowlConfig(base.CliportConfig):
 
   def validate(self):
     super().validate()
-    if self.colour_set not in ("seen", "unseen", "full"):
-      raise ValueError(f"PutBlockInBowlConfig.colour_set={self.colour_set!r}: expected 'seen' or 'unseen'")
     if self.num_blocks != N_BLOCKS or self.num_bowls != N_BOWLS:
       raise ValueError(f"put-block-in-bowl needs num_blocks={N_BLOCKS} and num_bowls={N_BOWLS} "
                        f"(got {self.num_blocks}, {self.num_bowls})")

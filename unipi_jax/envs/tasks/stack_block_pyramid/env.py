@@ -84,8 +84,6 @@ class StackBlockPyramidConfig(base.CliportConfig):
   def validate(self):
     super().validate()
     name = type(self).__name__
-    if self.colour_set not in ("seen", "unseen", "full"):
-      raise ValueError(f"{name}.colour_set={self.colour_set!r}: expected 'seen', 'unseen' or 'full'")
     if (self.num_blocks != language.NUM_BLOCKS or self.objects or not self.block_block_collision
         or len(self.markers) != 1):
       raise ValueError(f"{name}: the pyramid needs num_blocks={language.NUM_BLOCKS} cubes (objects=()), "

@@ -95,8 +95,6 @@ class TowerOfHanoiConfig(base.CliportConfig):
   def validate(self):
     super().validate()
     name = type(self).__name__
-    if self.colour_set not in ("seen", "unseen", "full"):
-      raise ValueError(f"{name}.colour_set={self.colour_set!r}: expected 'seen', 'unseen' or 'full'")
     if (self.num_blocks != language.NUM_DISKS or len(self.objects) != language.NUM_DISKS
         or not self.block_block_collision or len(self.markers) != 1):
       raise ValueError(f"{name}: Hanoi needs its {language.NUM_DISKS} disks as objects, "
