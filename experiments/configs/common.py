@@ -141,41 +141,31 @@ def eval_config():
       closed_replan_every=0, closed_episodes=0))
 
 
+def _placeholders(**types):
+  """A ConfigDict of placeholder keys (None until set) of the given types."""
+  o = ml_collections.ConfigDict()
+  for key, kind in types.items():
+    o[key] = config_dict.placeholder(kind)
+  return o
+
+
 def unet_overrides():
   """UNetConfig fields exposed as config keys (None: keep the named config's value)."""
-  o = ml_collections.ConfigDict()
-  o.frame_condition = config_dict.placeholder(str)
-  o.dtype = config_dict.placeholder(str)
-  o.remat = config_dict.placeholder(bool)
-  o.dropout = config_dict.placeholder(float)
-  o.attention_impl = config_dict.placeholder(str)
-  o.base_channels = config_dict.placeholder(int)
-  o.num_res_blocks = config_dict.placeholder(int)
-  return o
+  return _placeholders(frame_condition=str, dtype=str, remat=bool, dropout=float,
+                       attention_impl=str, base_channels=int, num_res_blocks=int)
 
 
 def policy_overrides():
   """PolicyTransformerConfig fields exposed as config keys (None: keep the named config's value)."""
-  o = ml_collections.ConfigDict()
-  o.width = config_dict.placeholder(int)
-  o.num_layers = config_dict.placeholder(int)
-  o.num_heads = config_dict.placeholder(int)
-  o.conv_features = config_dict.placeholder(int)
-  o.dropout = config_dict.placeholder(float)
-  o.dtype = config_dict.placeholder(str)
-  return o
+  return _placeholders(width=int, num_layers=int, num_heads=int, conv_features=int, dropout=float,
+                       dtype=str)
 
 
 def idm_overrides():
-  """IDMConfig fields exposed as config keys (None: keep the named config's value)."""
-  o = ml_collections.ConfigDict()
-  o.features = config_dict.placeholder(int)
-  o.dtype = config_dict.placeholder(str)
-  o.head = config_dict.placeholder(str)          # IDMConfig.head
-  o.keypoints = config_dict.placeholder(int)
-  o.downsample = config_dict.placeholder(int)
-  o.flatten_features = config_dict.placeholder(int)
-  return o
+  """IDMConfig fields exposed as config keys (None: keep the named config's value; head:
+  IDMConfig.head)."""
+  return _placeholders(features=int, dtype=str, head=str, keypoints=int, downsample=int,
+                       flatten_features=int)
 
 
 def tiny(c, steps=4):
