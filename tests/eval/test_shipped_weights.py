@@ -107,3 +107,8 @@ def test_gpu_more_networks_take_the_shipped_weights(monkeypatch):
     shapes = jax.eval_shape(init, jax.random.PRNGKey(0))
     _, step = pretrained.read_params(folder, expected=shapes.params)   # raises on any mismatch
     assert step == _provenance()["models"][kind]["step"]
+  # the continued planner sees half of its clips start mid-episode (closed loop), the TSR keeps
+  # the shipped run's quarter
+  from unipi_jax.training import batches
+  assert batches.random_start_fraction(reproduce.training_config(c, "planner", "")) == 0.5
+  assert batches.random_start_fraction(reproduce.training_config(c, "tsr", "")) == 0.25
