@@ -19,6 +19,27 @@ def box_pose(env, state):
   return state.data.mocap_pos[m], base.yaw_of(state.data.mocap_quat[m])
 
 
+class InBox:
+  """Mixin of the packing envs: "inside the box" and its `pick_done` hook.
+
+  The env gives `footprint_half(state)`, float[N, 2]: each block's half extent
+  along its own x / y (the box check turns it by the block's yaw).
+  """
+
+  def in_box(self, state):
+    """bool[N]: blocks resting on the table with their footprint inside the box."""
+    c = self.config
+    box_pos, box_yaw = box_pose(self, state)
+    quat = state.data.qpos[self._bq[:, 3:]]
+    inside = footprint_in_box(self.block_pos(state), base.yaw_of(quat), self.footprint_half(state),
+                              box_pos, box_yaw, c.box_inner_half, c.wall_tol)
+    return inside & self.on_table(state)
+
+  def pick_done(self, state):
+    t = state.task
+    return jnp.where(t.pick >= 0, self.in_box(state)[jnp.maximum(t.pick, 0)], True)
+
+
 def cell_centres(box_inner_half, nx, ny):
   """float[nx * ny, 2] cell centres in the box frame (row-major over x then y)."""
   hx, hy = box_inner_half

@@ -66,7 +66,7 @@ class PackingBoxesPairsConfig(base.CliportConfig):
                        f"half extent {big} either way round")
 
 
-class PackingBoxesPairsEnv(base.CliportEnv):
+class PackingBoxesPairsEnv(packing.InBox, base.CliportEnv):
   """Pack the blocks of two named colours into the brown box (see the module docstring)."""
   config_cls = PackingBoxesPairsConfig
   goal_size = language.GOAL_SIZE
@@ -111,19 +111,8 @@ class PackingBoxesPairsEnv(base.CliportEnv):
 
   # ---- success --------------------------------------------------------------
 
-  def in_box(self, state):
-    """bool[N]: blocks resting on the table with their footprint inside the box."""
-    c = self.config
-    box_pos, box_yaw = packing.box_pose(self, state)
-    quat = state.data.qpos[self._bq[:, 3:]]
-    inside = packing.footprint_in_box(self.block_pos(state), base.yaw_of(quat),
-                                      jnp.asarray(self._half[:, :2]), box_pos, box_yaw,
-                                      c.box_inner_half, c.wall_tol)
-    return inside & self.on_table(state)
-
-  def pick_done(self, state):
-    t = state.task
-    return jnp.where(t.pick >= 0, self.in_box(state)[jnp.maximum(t.pick, 0)], True)
+  def footprint_half(self, state):
+    return jnp.asarray(self._half[:, :2])
 
   def success(self, state):
     """bool[]: every active block of either named colour is inside the box."""

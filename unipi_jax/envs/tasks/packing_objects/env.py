@@ -86,7 +86,7 @@ def split_names(object_set, split):
   return objects.object_names(object_set, split)
 
 
-class PackingObjectsEnv(base.CliportEnv):
+class PackingObjectsEnv(packing.InBox, base.CliportEnv):
   """Shared scene of the packing-objects tasks (see the module docstring)."""
   config_cls = PackingObjectsConfig
   goal_size = language.GOAL_SIZE
@@ -149,19 +149,9 @@ class PackingObjectsEnv(base.CliportEnv):
 
   # ---- success --------------------------------------------------------------
 
-  def in_box(self, state):
-    """bool[N]: objects resting on the table with their own footprint inside the box."""
-    c = self.config
-    box_pos, box_yaw = packing.box_pose(self, state)
-    quat = state.data.qpos[self._bq[:, 3:]]
-    half = self._variant_half[state.task.extra["variant"]]
-    inside = packing.footprint_in_box(self.block_pos(state), base.yaw_of(quat), half, box_pos, box_yaw,
-                                      c.box_inner_half, c.wall_tol)
-    return inside & self.on_table(state)
-
-  def pick_done(self, state):
-    t = state.task
-    return jnp.where(t.pick >= 0, self.in_box(state)[jnp.maximum(t.pick, 0)], True)
+  def footprint_half(self, state):
+    """float[N, 2]: the half extents of the objects the scene shows."""
+    return self._variant_half[state.task.extra["variant"]]
 
   def success(self, state):
     """bool[]: every active object of the named kind lies inside the box."""
