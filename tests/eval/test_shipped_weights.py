@@ -10,6 +10,7 @@ import pytest
 from unipi_jax.eval import agent, load_trained, pretrained
 from unipi_jax.eval import workdir as workdir_lib
 from unipi_jax.planning import SampleConfig
+from unipi_jax.training import batches
 
 SHIPPED = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),
                        "pretrained", "paint_place")
@@ -109,6 +110,5 @@ def test_gpu_more_networks_take_the_shipped_weights(monkeypatch):
     assert step == _provenance()["models"][kind]["step"]
   # the continued planner sees half of its clips start mid-episode (closed loop), the TSR keeps
   # the shipped run's quarter
-  from unipi_jax.training import batches
   assert batches.random_start_fraction(reproduce.training_config(c, "planner", "")) == 0.5
   assert batches.random_start_fraction(reproduce.training_config(c, "tsr", "")) == 0.25
