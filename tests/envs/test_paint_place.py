@@ -128,6 +128,25 @@ def test_resting_block_in_bowl_is_painted(env):
   np.testing.assert_array_equal(again.task.block_colour, [-1, BLUE, -1, CYAN])
 
 
+def test_progress_tells_a_wrong_bowl_from_the_goal_bowl(env):
+  # goal: a red block in the box; block 1 released resting in the blue bowl, then in the red
+  bowls = [(0.4, -0.2, 0.003), (0.4, 0.0, 0.003), (0.4, 0.2, 0.003)]
+  stage = {name: k for k, name in enumerate(pp.PROGRESS_STAGES)}
+  step = jax.jit(lambda s: env.task_step(s, s, jnp.zeros(7)))
+
+  def flags(block1_xy):
+    blocks = [(0.6, 0.3, 0.02), (*block1_xy, 0.02), (0.7, -0.3, 0.02), (0.7, 0.3, 0.02)]
+    out = step(_state(env, blocks, bowls, [RED, BLUE, CYAN], goal=(0, RED, -1, -1)))
+    return np.asarray(out.task.progress)
+
+  wrong = flags((0.4, 0.0))     # the blue bowl
+  assert wrong[stage["dipped"]] and not wrong[stage["painted"]]
+  right = flags((0.4, -0.2))    # the red bowl
+  assert right[stage["dipped"]] and right[stage["painted"]]
+  neither = flags((0.5, 0.1))   # on the table
+  assert not neither[stage["dipped"]] and not neither[stage["painted"]]
+
+
 @pytest.fixture(scope="module")
 def setup_fn(env):
   """jit(vmap over keys) of the goal setup on a fixed hand-built scene, then success checks."""

@@ -113,8 +113,8 @@ def test_sensitivity_table_and_png(workdir, replay):
                                 seed=3, perturbations=ps)
   rows = row["rows"]
   assert [r["perturbation"] for r in rows] == ["tip +10 mm (z)", "joint noise σ 0.02 rad"]
-  assert list(rows[1]["progress"]["seen"]) == ["grasped", "painted", "regrasped", "placed",
-                                               "success"]
+  assert list(rows[1]["progress"]["seen"]) == ["grasped", "dipped", "painted", "regrasped",
+                                               "placed", "success"]
   # the flags accumulate: the goal held at some step at least as often as at the end
   assert rows[1]["progress"]["seen"]["success"] >= rows[1]["success"]["seen"]
   md = open(os.path.join(workdir, "ladder", "sensitivity.md")).read()

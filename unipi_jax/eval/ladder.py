@@ -19,7 +19,7 @@ figures and a one-line summary (`"line"`) that the main job's report lists.
                reset: PSNR on the pixels the oracle's video changes, and the
                fraction of plans in which the oracle's block moves.
 
-The failure breakdown (grasped -> painted -> regrasped -> placed -> success)
+The failure breakdown (grasped -> dipped -> painted -> regrasped -> placed -> success)
 is part of every policy's evaluation (`harness.evaluate`, from `Rollout.progress`).
 
 Replay and sensitivity need only the data manifest (the environment); idm needs

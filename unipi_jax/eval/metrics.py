@@ -116,7 +116,7 @@ def progress_breakdown(progress: dict, stages) -> dict:
   """{split: {stage: Rate}}: episodes that reached each task stage (failure breakdown).
 
   progress: {split: bool[N, K]} flags per episode (K = len(stages)), e.g. the
-  env's grasped -> painted -> regrasped -> placed -> success.
+  env's grasped -> dipped -> painted -> regrasped -> placed -> success.
   """
   stages = tuple(stages)
   out = {}

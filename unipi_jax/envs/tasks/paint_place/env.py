@@ -29,8 +29,10 @@ The oracle's choices follow from the first frame and the instruction alone:
 
 Progress (`PaintPlaceEnv.progress`, for failure breakdowns): flags that turn on
 during an episode and stay on, in the order of the task (`PROGRESS_STAGES`):
-a white block was grasped; a block took the goal colour; a block of the goal
-colour was grasped; a block of the goal colour rests in the box; the goal holds.
+a white block was grasped; a white block took some bowl's colour (the goal's or
+another: "dipped" without "painted" is a wrong bowl); a block took the goal
+colour; a block of the goal colour was grasped; a block of the goal colour rests
+in the box; the goal holds.
 """
 import dataclasses
 
@@ -46,7 +48,7 @@ from unipi_jax.envs.tasks.paint_place import language, oracle
 from unipi_jax.envs.tasks.paint_place import success as checks
 
 SPLITS = ("seen", "novel", "all")
-PROGRESS_STAGES = ("grasped", "painted", "regrasped", "placed", "success")
+PROGRESS_STAGES = ("grasped", "dipped", "painted", "regrasped", "placed", "success")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -255,6 +257,7 @@ class PaintPlaceEnv(core.Env):
     in_box = checks.in_box(self.block_pos(state), self.resting(state), box_pos, box_yaw,
                            self.success_cfg)
     now = jnp.stack([holding & (prev.task.block_colour[held] < 0),
+                     jnp.any((prev.task.block_colour < 0) & (t.block_colour >= 0)),
                      jnp.any(goal_colour & state.block_active),
                      holding & goal_colour[held],
                      jnp.any(in_box & goal_colour),
