@@ -64,6 +64,8 @@ def parse_args(argv):
   p.add_argument("--replan_every", type=int, default=0,
                  help="closed loop: replan after this many plan actions (0: open loop)")
   p.add_argument("--action_mode", default="interpolate", choices=("interpolate", "hold"))
+  p.add_argument("--suction_threshold", type=float, default=0.5,
+                 help="suction is on where the IDM's suction probability exceeds this")
   p.add_argument("--num_actions", type=int, default=0, help="plan actions per episode (0: cover it)")
   p.add_argument("--videos", type=int, default=4, help="plan/rollout GIFs per split")
   for k in ("data", "planner", "tsr", "idm", "policy"):
@@ -111,6 +113,8 @@ def check_args(a):
   if bad or len(set(splits)) != len(splits):
     raise ValueError(f"--splits={a.splits!r}: {bad or 'a repeated split'}; expected a "
                      f"comma-separated subset of {','.join(SPLITS)}")
+  if not 0.0 < a.suction_threshold < 1.0:
+    raise ValueError(f"--suction_threshold={a.suction_threshold}; expected a probability in (0, 1)")
   for name in ("episodes", "batch", "num_steps"):
     if getattr(a, name) < 1:
       raise ValueError(f"--{name}={getattr(a, name)}; expected >= 1")
@@ -126,7 +130,8 @@ def eval_section(a):
       tsr_guidance_weight=(a.guidance_weight if a.tsr_guidance_weight is None
                            else a.tsr_guidance_weight),
       tsr_num_steps=a.tsr_num_steps or a.num_steps, replan_every=a.replan_every,
-      action_mode=a.action_mode, num_actions=a.num_actions, use_tsr=not a.no_tsr,
+      action_mode=a.action_mode, suction_threshold=a.suction_threshold,
+      num_actions=a.num_actions, use_tsr=not a.no_tsr,
       videos=a.videos))
   return e
 

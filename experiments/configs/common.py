@@ -126,6 +126,8 @@ def eval_config():
       sampler="ddim", num_steps=8, tsr_num_steps=4,
       replan_every=0,            # > 0: closed loop, replan after this many plan actions
       action_mode="interpolate",
+      # the IDM's suction probability above which suction is on (planning.policy)
+      suction_threshold=0.5,
       num_actions=0,             # plan actions per episode (0: cover the episode)
       use_tsr=True,              # plan with temporal super-resolution
       videos=3,                  # plan/rollout GIFs per split

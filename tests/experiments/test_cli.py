@@ -38,6 +38,25 @@ def test_evaluate_rejects_an_unknown_split_before_loading(tmp_path):
   assert out.returncode == 1 and "Traceback" in out.stderr and "ValueError" in out.stderr
 
 
+def test_evaluate_rejects_a_suction_threshold_outside_0_1_before_loading(tmp_path):
+  out = _run("experiments.evaluate", "--workdir", str(tmp_path / "none"), "--episodes", "1",
+             "--suction_threshold", "1.5")
+  _one_line_error(out, "--suction_threshold=1.5", "(0, 1)")
+
+
+def test_the_suction_threshold_reaches_the_executor():
+  from experiments import evaluate
+  from unipi_jax.eval import policies
+  a = evaluate.apply_defaults(evaluate.parse_args(
+      ["--workdir", "w", "--episodes", "1", "--suction_threshold", "0.9"]))
+  opts = policies.options_from_config(evaluate.eval_section(a))
+  assert opts.execution.suction_threshold == 0.9
+  e = evaluate.eval_section(a)
+  e.suction_threshold = 0.0
+  with pytest.raises(ValueError, match="suction_threshold=0.0"):
+    policies.options_from_config(e)
+
+
 def test_train_batch_size_zero_and_changed_config(tmp_path):
   out = _run("experiments.train", f"--config={IDM}:tiny", f"--workdir={tmp_path / 'w'}",
              "--config.train.batch_size=0")
