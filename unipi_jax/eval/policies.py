@@ -64,10 +64,9 @@ def options_from_config(e) -> Options:
 
   `replan_every` 0 is open loop (ExecutionConfig's default: never replan).
   """
-  threshold = float(e.get("suction_threshold", 0.5))
-  if not 0.0 < threshold < 1.0:
-    raise ValueError(f"suction_threshold={threshold!r}; expected a probability in (0, 1)")
-  execution = ExecutionConfig(action_mode=e.action_mode, suction_threshold=threshold)
+  # configs saved before the key existed have the executor's default
+  threshold = float(e.get("suction_threshold", ExecutionConfig.suction_threshold))
+  execution = ExecutionConfig(action_mode=e.action_mode, suction_threshold=threshold).validate()
   if e.replan_every > 0:
     execution = dataclasses.replace(execution, replan_every=int(e.replan_every))
   return Options(coarse_sampling=SampleConfig(e.guidance_weight, e.sampler, e.num_steps),

@@ -75,6 +75,9 @@ class ExecutionConfig:
       raise ValueError(f"frame_stride={self.frame_stride!r}; expected >= 1")
     if int(self.replan_every) < 1:
       raise ValueError(f"replan_every={self.replan_every!r}; expected >= 1")
+    if not 0.0 < float(self.suction_threshold) < 1.0:
+      raise ValueError(f"suction_threshold={self.suction_threshold!r}; expected a probability "
+                       "in (0, 1)")
     return self
 
 
