@@ -1,6 +1,6 @@
 """The diagnostic ladder on a main-job workdir: every link of the UniPi chain on its own.
 
-  python -m experiments.ladder --workdir DIR [--rungs replay,sensitivity,idm,planner]
+  python -m experiments.ladder --workdir DIR [--rungs replay,sensitivity,idm,planner,choice]
       [--episodes N] [--batch B] [--planner_episodes N] [--splits seen,novel]
   python -m experiments.ladder --pretrained [DIR] ...   # the shipped weights -> runs/pretrained_ladder
 
@@ -8,7 +8,8 @@ Rungs (unipi_jax.eval.ladder): replay (the demos' plan-level labels through the
 executor), sensitivity (replay under joint noise and tip bias: table + PNG), idm
 (the inverse dynamics alone: tip error per oracle phase, suction on switches,
 idm_oracle success), planner (plans against the oracle's video from the same
-reset). Writes DIR/ladder/<rung>.json (each with a one-line summary that the
+reset), choice (whether the plans go to the bowl the instruction names: each scene
+planned once per bowl colour with the same noise, the bowl read off the IDM's tip path). Writes DIR/ladder/<rung>.json (each with a one-line summary that the
 main job's report lists) and prints the lines.
 """
 import argparse
@@ -38,7 +39,7 @@ def parse_args(argv):
   p.add_argument("--episodes", type=int, default=256, help="scenes per split")
   p.add_argument("--batch", type=int, default=64, help="scenes per jitted batch")
   p.add_argument("--planner_episodes", type=int, default=0,
-                 help="scenes per split of the planner rung (0: --episodes)")
+                 help="scenes per split of the planner and choice rungs (0: --episodes)")
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--splits", default="seen,novel")
   p.add_argument("--guidance_coarse", type=float, default=1.0)

@@ -73,6 +73,7 @@ def test_relation_axes_follow_camera():
 
 from unipi_jax.envs import core, registry, robot  # noqa: E402
 from unipi_jax.envs.tasks.paint_place import env as pp  # noqa: E402
+from unipi_jax.envs.tasks.paint_place import oracle as pp_oracle  # noqa: E402
 
 BLUE = L.COLOURS.index("blue")
 
@@ -145,6 +146,42 @@ def test_progress_tells_a_wrong_bowl_from_the_goal_bowl(env):
   assert right[stage["dipped"]] and right[stage["painted"]]
   neither = flags((0.5, 0.1))   # on the table
   assert not neither[stage["dipped"]] and not neither[stage["painted"]]
+
+
+def test_choice_goals_name_each_bowl_and_drop_a_relation_to_its_own_reference(env):
+  bowls = [(0.4, -0.2, 0.003), (0.4, 0.0, 0.003), (0.4, 0.2, 0.003)]
+  blocks = [(0.6, 0.3, 0.02)] * 4
+  choices = jax.jit(env.choice_goals)
+  place = (L.PLACE, BLUE, -1, -1)
+  rows, valid = choices(_state(env, blocks, bowls, [RED, BLUE, CYAN], goal=place), jnp.asarray(place))
+  np.testing.assert_array_equal(rows, [[L.PLACE, RED, -1, -1], [L.PLACE, BLUE, -1, -1],
+                                       [L.PLACE, CYAN, -1, -1]])
+  assert valid.tolist() == [True, True, True]
+  # "put a blue block left of the cyan block": painting it cyan would name its own reference
+  rel = (L.RELATION, BLUE, 0, CYAN)
+  rows, valid = choices(_state(env, blocks, bowls, [RED, BLUE, CYAN], goal=rel), jnp.asarray(rel))
+  np.testing.assert_array_equal(rows[:, 1], [RED, BLUE, CYAN])
+  np.testing.assert_array_equal(rows[:, 2:], [[0, CYAN]] * 3)
+  assert valid.tolist() == [True, True, False]
+
+
+def test_plan_choice_is_the_bowl_under_the_tip_while_at_the_bowl(env):
+  bowls = [(0.4, -0.2, 0.003), (0.4, 0.0, 0.003), (0.4, 0.2, 0.003)]
+  state = _state(env, [(0.6, 0.3, 0.02)] * 4, bowls, [RED, BLUE, CYAN])
+  steps = np.arange(20) * 4 + 3        # 20 plan actions, each labelling its last control step
+  # the labels of control steps 29..43 (lowered into the bowl, let go, taken again) are
+  # plan actions 7..10; elsewhere the tip is over bowl 0
+  tips = np.tile(np.float32([0.4, -0.2, 0.05]), (20, 1))
+  tips[7:11] = [0.41, 0.19, 0.03]       # 1 cm from bowl 2
+  choose = jax.jit(lambda s, t: env.plan_choice(s, t, steps))
+  assert int(choose(state, jnp.asarray(tips))) == 2
+  tips[7:11] = [0.4, 0.01, 0.03]
+  assert int(choose(state, jnp.asarray(tips))) == 1
+  with pytest.raises(ValueError, match="phases at the bowl"):
+    env.plan_choice(state, jnp.asarray(tips[:5]), steps[:5])   # plan ends before the bowl
+  with pytest.raises(ValueError, match="not in the oracle's schedule"):
+    pp_oracle.phase_steps(("dip",))
+  np.testing.assert_array_equal(pp_oracle.phase_steps(("release_paint",)), [36, 37, 38, 39])
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,5 @@
 """The diagnostic ladder: replay of the demo labels, its sensitivity, the IDM alone, the planner
-alone, the failure breakdown; unknown rungs and policies fail before any compile.
+alone, whether plans follow the instruction, the failure breakdown; unknown rungs and policies fail before any compile.
 
 The environment is the one of tests/eval/test_oracle_harness.py (24x32, 3 blocks, 2 bowls);
 the workdir holds only its data manifest (and, for the IDM rung, an untrained IDM run).
@@ -265,6 +265,51 @@ def test_planner_probe_with_a_frozen_stand_in(env):
   q = ladder.plan_quality(plans, ref, x0, mask)
   assert q["goal_block_moved"] == 0.0 and 0 < q["changed_fraction"] < 0.5
   assert q["psnr_all"] > q["psnr_changed"]
+
+
+def test_choice_metrics_by_hand():
+  chosen = [[0, 0, 0], [0, 1, 2], [2, 2, 1]]
+  valid = [[True, True, True], [True, True, False], [True, True, True]]
+  seen = [[True, True, False], [True, True, True], [False, True, True]]
+  m = ladder.choice_metrics(chosen, valid, [0, 1, 1], seen)
+  assert m["own"] == pytest.approx(2 / 3)                 # scenes 0 and 1 follow their own
+  assert m["all"] == pytest.approx(3 / 8)                 # 3 of the 8 valid plans
+  assert m["seen_instructions"] == pytest.approx(3 / 6)
+  assert m["unseen_instructions"] == 0.0                  # scene 0's k=2, scene 2's k=0
+  assert m["ignores_text"] == pytest.approx(1 / 3)        # scene 0 visits bowl 0 whatever it reads
+  assert (m["chance"], m["plans"], m["unseen_plans"], m["scenes"]) == (pytest.approx(1 / 3), 8, 2, 3)
+  with pytest.raises(ValueError, match="expected"):
+    ladder.choice_metrics(chosen, valid, [0, 1], seen)
+
+
+@pytest.mark.slow
+def test_choice_probe_of_a_planner_that_ignores_the_text(env):
+  """A frozen planner (every frame x0) and an IDM stand-in that always reads the same tip
+  target: every alternative's plan visits the same bowl, the one nearest to that target."""
+  from unipi_jax import diffusion
+  from unipi_jax.eval import rollout
+  from unipi_jax.planning import ExecutionConfig, PlannerModels, SampleConfig
+  frozen = lambda params, z, logsnr, cond: jnp.broadcast_to(cond["first_frame"][:, None], z.shape)
+  models = PlannerModels(coarse_apply=frozen, tsr_apply=None, schedule=diffusion.cosine_schedule(),
+                         coarse_frames=20, fine_frames=20, frame_stride=4, prediction="x0")
+  target = jnp.float32([0.45, 0.1, 0.05, 1.0])
+  idm = lambda params, prev, nxt: jnp.broadcast_to(target, (prev.shape[0], 4))
+  agent = rollout.UniPiAgent(planner=models, idm_apply=idm, coarse=SampleConfig(0.0, "ddim", 1),
+                             tsr=SampleConfig(0.0, "ddim", 1),
+                             execution=ExecutionConfig(action_space="tip"))
+  b = 3
+  goals = rollout.draw_goals(env, "seen", b, seed=5)
+  keys = rollout.episode_keys(5, np.arange(b))
+  k = env.config.num_bowls
+  text = {"text_ids": jnp.ones((k, b, 3), jnp.int32), "text_mask": jnp.ones((k, b, 3), bool)}
+  steps = ladder.label_steps(20, 4, 3)
+  chosen = np.asarray(jax.jit(lambda g, ks: ladder.choice_probe(
+      env, agent, {"coarse": {}, "idm": {}}, g, ks, text, text, steps))(jnp.asarray(goals), keys))
+  states = jax.vmap(env.reset)(keys, jnp.asarray(goals))
+  bowls = np.asarray(states.data.mocap_pos[:, np.asarray(env.scene.bowl_mocap), :2])
+  nearest = np.linalg.norm(bowls - np.float32([0.45, 0.1]), axis=-1).argmin(1)
+  assert chosen.shape == (k, b)
+  np.testing.assert_array_equal(chosen, np.broadcast_to(nearest, (k, b)))
 
 
 def test_every_evaluation_writes_the_failure_breakdown(tmp_path):

@@ -18,12 +18,21 @@ figures and a one-line summary (`"line"`) that the main job's report lists.
   planner      The video planner alone against the oracle's video from the same
                reset: PSNR on the pixels the oracle's video changes, and the
                fraction of plans in which the oracle's block moves.
+  choice       Does the plan go where the instruction says? Each scene is planned
+               once per alternative the instruction could name (paint_place: each
+               of its bowls' colours; the same scene and noise), the inverse
+               dynamics reads the tool-tip path off each plan, and the task says
+               which alternative the path visits (`env.choice_goals`,
+               `env.plan_choice`). The rates per split: the named alternative
+               visited for the scene's own instruction, for every alternative, for
+               alternatives whose instruction is in the training split or not, and
+               how often the choice ignores the instruction. Chance is 1/K.
 
 The failure breakdown (grasped -> dipped -> painted -> regrasped -> placed -> success)
 is part of every policy's evaluation (`harness.evaluate`, from `Rollout.progress`).
 
 Replay and sensitivity need only the data manifest (the environment); idm needs
-the IDM run, planner the planner (and TSR) runs. All rungs draw instructions and
+the IDM run, planner the planner (and TSR) runs, choice all three. All rungs draw instructions and
 scenes as the evaluation does (`rollout.sample_goals`, `rollout.episode_keys`).
 """
 from __future__ import annotations
@@ -53,7 +62,7 @@ from unipi_jax.planning import actions as actions_lib
 from unipi_jax.planning import planner as planner_lib
 from unipi_jax.planning import policy as policy_lib
 
-RUNGS = ("replay", "sensitivity", "idm", "planner")
+RUNGS = ("replay", "sensitivity", "idm", "planner", "choice")
 LADDER_DIR = "ladder"
 CHANGE_THRESHOLD = 16  # uint8 levels: a pixel "changes" when any channel moves by more
 
@@ -420,6 +429,123 @@ def _db(x):
   return "n/a" if x is None else f"{x:.1f} dB"
 
 
+# ---- rung e: does the plan follow the instruction? ---------------------------------
+
+def check_choice(env) -> None:
+  """ValueError unless the env names the alternatives its instructions choose among."""
+  if not (hasattr(env, "choice_goals") and hasattr(env, "plan_choice")):
+    raise ValueError(f"{type(env).__name__} names no alternatives its instructions choose among "
+                     "(env.choice_goals and env.plan_choice): the choice rung has nothing to "
+                     "measure; leave it out of --rungs")
+
+
+def choice_probe(env, agent, params, goal, keys, alt_text, alt_tsr_text, label_steps):
+  """int32[K, B]: the alternative each plan visits, planning every scene once per
+  alternative instruction (row k of `env.choice_goals`) from the same first frame with
+  the same noise; pure.
+
+  Args:
+    goal: int32[B, G], the scenes' own goals (the scene is `env.reset(key, goal)`).
+    keys: [B] episode keys.
+    alt_text, alt_tsr_text: the alternative instructions' tokens, leading dims [K, B].
+    label_steps: host int[T], the control step each plan action labels.
+  """
+  states = jax.vmap(env.reset)(keys, goal)
+  x0 = to_float(jax.vmap(env.render)(states))
+  r_plan = jax.random.fold_in(keys[0], 1 << 20)   # as rollout.unipi_episodes
+
+  def one(text, tsr_text):
+    plan = planner_lib.sample_plan(params["coarse"], params.get("tsr"), x0, text, r_plan,
+                                   models=agent.planner, coarse=agent.coarse, tsr=agent.tsr,
+                                   tsr_text=tsr_text)
+    acts = policy_lib.infer_actions(agent.idm_apply, params["idm"], x0, plan)
+    tips = actions_lib.target_tip(acts, agent.execution.space)
+    return jax.vmap(lambda st, t: env.plan_choice(st, t, label_steps))(states, tips)
+
+  return jax.lax.map(lambda tt: one(*tt), (alt_text, alt_tsr_text))
+
+
+def choice_metrics(chosen, valid, own, seen_instruction) -> dict:
+  """Instruction-following rates from bool/int arrays [B, K] (host).
+
+  chosen: the alternative each plan visited; valid: the alternative is a goal of the
+  language; own: int[B], the row of each scene's own instruction; seen_instruction:
+  the alternative's instruction is in the training split. Rates: "own" (the scene's own
+  instruction's plan visits its alternative), "all" (over the valid alternatives),
+  "seen_instructions" / "unseen_instructions" (the same, by split; None without any),
+  "ignores_text" (scenes whose valid plans all visit one alternative, of those with two
+  or more valid), "chance" (1 / K) and the counts.
+  """
+  chosen, valid = np.asarray(chosen), np.asarray(valid, bool)
+  seen = np.asarray(seen_instruction, bool)
+  b, k = chosen.shape
+  if valid.shape != (b, k) or seen.shape != (b, k) or np.shape(own) != (b,):
+    raise ValueError(f"chosen {chosen.shape}, valid {valid.shape}, seen {seen.shape}, own "
+                     f"{np.shape(own)}: expected [B, K] three times and [B]")
+  hit = chosen == np.arange(k)[None]
+  rate = lambda m: float(hit[m].mean()) if m.any() else None
+  multi = valid.sum(1) >= 2
+  same = np.array([len(set(chosen[i][valid[i]].tolist())) == 1 for i in range(b)])
+  return {"own": float(hit[np.arange(b), np.asarray(own)].mean()), "all": rate(valid),
+          "seen_instructions": rate(valid & seen), "unseen_instructions": rate(valid & ~seen),
+          "ignores_text": float(same[multi].mean()) if multi.any() else None,
+          "chance": 1.0 / k, "scenes": int(b), "plans": int(valid.sum()),
+          "unseen_plans": int((valid & ~seen).sum())}
+
+
+def rung_choice(workdir: str, *, episodes: int = 64, batch_size: int = 16, seed: int = 0,
+                splits=("seen", "novel"), dirs=None, coarse_sampling=None, tsr_sampling=None
+                ) -> dict:
+  """Rung e: whether the plans follow the instruction (`choice_probe`, `choice_metrics`)."""
+  paths, env = _workdir_env(workdir, dirs)
+  check_choice(env)
+  built = policies.build_unipi(paths, env, policies.Options(
+      coarse_sampling=coarse_sampling or planner_lib.SampleConfig(), tsr_sampling=tsr_sampling))
+  models, agent, encode = built.models, built.agent, built.encode
+  params = {"coarse": models["planner"].params, "tsr": models["tsr"].params,
+            "idm": models["idm"].params}
+  n = policies.default_num_actions(env, agent.execution.frame_stride)
+  steps = label_steps(min(n, agent.planner.horizon), agent.execution.frame_stride,
+                      int(models["idm"].config.idm.action_offset))
+  alternatives = jax.jit(lambda goal, keys: jax.vmap(env.choice_goals)(
+      jax.vmap(env.reset)(keys, goal), goal))
+  probe = jax.jit(lambda p, goal, keys, text, tsr_text: choice_probe(
+      env, agent, p, goal, keys, text, tsr_text, steps))
+  train_split = {tuple(g) for g in env.goal_table("seen").tolist()} if "seen" in splits else None
+  t0, per_split = time.perf_counter(), {}
+  for i, name in enumerate(splits):
+    s = _split_seed(seed, i)
+    goals = rollout_lib.draw_goals(env, name, episodes, s)
+    parts = []
+    for j in range(0, episodes, batch_size):
+      g = goals[j:j + batch_size]
+      g = np.concatenate([g, np.repeat(g[-1:], batch_size - len(g), 0)])
+      keys = rollout_lib.episode_keys(s, np.arange(j, j + batch_size))
+      alt, valid = jax.device_get(alternatives(jnp.asarray(g), keys))        # [B, K, G], [B, K]
+      k = alt.shape[1]
+      rows = np.where(valid[..., None], alt, g[:, None]).transpose(1, 0, 2)  # [K, B, G]
+      enc = encode(rows.reshape(-1, rows.shape[-1]))
+      shaped = jax.tree.map(lambda a: jnp.asarray(a).reshape((k, batch_size) + a.shape[1:]), enc)
+      chosen = np.asarray(probe(params, jnp.asarray(g), keys, shaped["text"], shaped["tsr_text"]))
+      own = np.array([int(np.flatnonzero((alt[b] == g[b]).all(1))[0]) for b in range(len(g))])
+      seen = np.array([[tuple(r) in train_split if train_split is not None else False
+                        for r in alt[b].tolist()] for b in range(len(g))])
+      parts.append((chosen.T, valid, own, seen))
+    keep = lambda a: np.concatenate([p[a] for p in parts])[:episodes]
+    per_split[name] = choice_metrics(keep(0), keep(1), keep(2), keep(3))
+  cells = ", ".join(f"{s} own {_pct(m['own'])} / all {_pct(m['all'])} (chance "
+                    f"{_pct(m['chance'])}; unseen instructions {_pct(m['unseen_instructions'])})"
+                    for s, m in per_split.items())
+  row = {"metrics": per_split, "choice": getattr(env, "CHOICE", "alternative"),
+         "episodes_per_split": episodes, "seed": seed, "coarse_sampling": str(agent.coarse),
+         "tsr_sampling": str(agent.tsr), "train_steps": {k: m.step for k, m in models.items() if m},
+         "seconds": time.perf_counter() - t0, "backend": jax.default_backend(),
+         "line": f"plans visit the {getattr(env, 'CHOICE', 'alternative')} the instruction "
+                 f"names: {cells}"}
+  write_row(workdir, "choice", row)
+  return row
+
+
 def run_ladder(workdir: str, rungs=RUNGS, *, episodes: int = 256, batch_size: int = 64,
                seed: int = 0, splits=("seen", "novel"), planner_episodes: Optional[int] = None,
                dirs=None, coarse_sampling=None, tsr_sampling=None) -> dict:
@@ -428,6 +554,8 @@ def run_ladder(workdir: str, rungs=RUNGS, *, episodes: int = 256, batch_size: in
   if episodes < 1 or batch_size < 1:
     raise ValueError(f"episodes={episodes}, batch_size={batch_size}; expected >= 1 each")
   splits = tuple(splits)
+  if "choice" in rungs:   # before any rung runs
+    check_choice(_workdir_env(workdir, dirs)[1])
   out = {}
   for rung in rungs:
     common = dict(batch_size=batch_size, seed=seed, splits=splits, dirs=dirs)
@@ -437,6 +565,10 @@ def run_ladder(workdir: str, rungs=RUNGS, *, episodes: int = 256, batch_size: in
       out[rung] = rung_sensitivity(workdir, episodes=episodes, **common)
     elif rung == "idm":
       out[rung] = rung_idm(workdir, episodes=episodes, **common)
+    elif rung == "choice":
+      out[rung] = rung_choice(workdir, episodes=planner_episodes or episodes,
+                              coarse_sampling=coarse_sampling, tsr_sampling=tsr_sampling,
+                              **common)
     else:
       out[rung] = rung_planner(workdir, episodes=planner_episodes or episodes,
                                coarse_sampling=coarse_sampling, tsr_sampling=tsr_sampling,

@@ -294,6 +294,37 @@ class PaintPlaceEnv(core.Env):
     """ValueError if an episode of `length` control steps cannot hold the oracle's schedule."""
     oracle.check_episode_length(length)
 
+  # ---- instruction choices (the diagnostic ladder's "choice" rung) --------
+
+  CHOICE = "bowl"   # what the instruction picks among the scene's alternatives
+
+  def choice_goals(self, state, goal):
+    """(int32[K, 4], bool[K]): `goal` with its paint colour replaced by the colour of each of
+    the scene's K bowls (row k names bowl k; row `state.task.goal_bowl` is `goal` itself),
+    and which rows are goals of the language (a relation cannot paint the block the
+    colour of its reference). Jittable, one scene."""
+    goal = jnp.asarray(goal, jnp.int32)
+    colours = state.task.bowl_colour
+    rows = jnp.broadcast_to(goal, (colours.shape[0], goal.shape[0])).at[:, 1].set(colours)
+    valid = (goal[0] != language.RELATION) | (colours != goal[3])
+    return rows, valid
+
+  def plan_choice(self, state, tips, label_steps):
+    """int32[]: the bowl a plan's tool-tip path dips the block into. `tips` float[T, 3] holds
+    one tip target per plan action, as the inverse dynamics reads them off a plan, and
+    `label_steps` (host int[T]) the control step each one labels. The choice is the bowl
+    nearest to the path's mean xy over the targets labelling the oracle's phases at the bowl
+    (`oracle.BOWL_PHASES`). Jittable in state and tips."""
+    at_bowl = np.isin(np.asarray(label_steps), oracle.phase_steps(oracle.BOWL_PHASES))
+    if tips.shape[-2:] != (len(at_bowl), 3) or not at_bowl.any():
+      raise ValueError(f"tips of shape {tips.shape} and label steps {np.asarray(label_steps).tolist()}: "
+                       f"expected float[T, 3] with T = {len(at_bowl)} and some label step in the "
+                       f"oracle's phases at the bowl {oracle.BOWL_PHASES} (control steps "
+                       f"{oracle.phase_steps(oracle.BOWL_PHASES).tolist()})")
+    xy = tips[np.flatnonzero(at_bowl), :2].mean(0)
+    bowls = state.data.mocap_pos[np.asarray(self.scene.bowl_mocap), :2]
+    return jnp.argmin(jnp.linalg.norm(bowls - xy, axis=-1)).astype(jnp.int32)
+
   # ---- the task interface (host side; see core.Env's task hooks) ----------
 
   @property

@@ -63,6 +63,18 @@ SCHEDULE_LENGTH = int(_END[-1])
 _TO = np.array([WAYPOINTS.index(p[2]) for p in PHASES], np.int32)
 _FROM = np.concatenate([[WAYPOINTS.index("home")], _TO[:-1]]).astype(np.int32)
 _SUCTION = np.array([p[3] for p in PHASES], np.float32)
+# the phases with the block at the paint bowl (lowered into it, let go, taken again)
+BOWL_PHASES = ("lower_in_bowl", "release_paint", "regrasp")
+
+
+def phase_steps(names) -> np.ndarray:
+  """int32[]: the control steps of the named phases of the schedule (host)."""
+  known = [p[0] for p in PHASES]
+  bad = [n for n in names if n not in known]
+  if bad:
+    raise ValueError(f"phases {bad} are not in the oracle's schedule; expected names of {known}")
+  return np.concatenate([np.arange(_END[i] - _DUR[i], _END[i]) for i in map(known.index, names)]
+                        ).astype(np.int32)
 
 
 def check_episode_length(length):
