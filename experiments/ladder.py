@@ -19,7 +19,7 @@ import sys
 
 from experiments.cli import run_main
 from unipi_jax.eval import ladder, pretrained
-from unipi_jax.planning import SampleConfig
+from unipi_jax.planning import ExecutionConfig, SampleConfig
 
 
 DEFAULT_PRETRAINED = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
@@ -46,6 +46,8 @@ def parse_args(argv):
   p.add_argument("--guidance_tsr", type=float, default=None)
   p.add_argument("--num_steps", type=int, default=32, help="coarse sampling steps")
   p.add_argument("--tsr_num_steps", type=int, default=None)
+  p.add_argument("--suction_threshold", type=float, default=0.5,
+                 help="the executor's suction threshold in the choice rung's episodes")
   for k in ("data", "planner", "tsr", "idm"):
     p.add_argument(f"--{k}_dir", default=None, help=f"override DIR/{k}")
   return p.parse_args(argv)
@@ -68,10 +70,11 @@ def main(argv=None):
                      a.tsr_num_steps or a.num_steps)
   dirs = {k: getattr(a, f"{k}_dir") for k in ("data", "planner", "tsr", "idm")
           if getattr(a, f"{k}_dir")}
+  execution = ExecutionConfig(suction_threshold=a.suction_threshold).validate()
   rows = ladder.run_ladder(a.workdir, rungs, episodes=a.episodes, batch_size=a.batch,
                            seed=a.seed, splits=tuple(a.splits.split(",")),
                            planner_episodes=a.planner_episodes or None, dirs=dirs,
-                           coarse_sampling=coarse, tsr_sampling=tsr)
+                           coarse_sampling=coarse, tsr_sampling=tsr, execution=execution)
   print(json.dumps({r: row["line"] for r, row in rows.items()}, indent=1))
   return rows
 

@@ -282,6 +282,22 @@ def test_choice_metrics_by_hand():
     ladder.choice_metrics(chosen, valid, [0, 1], seen)
 
 
+def test_outcome_by_choice_by_hand():
+  stages = ("grasped", "dipped", "success")
+  progress = [[1, 1, 1], [1, 0, 0], [1, 1, 0], [0, 0, 0]]
+  out = ladder.outcome_by_choice([True, True, False, False], progress, stages)
+  assert out == {"followed": {"episodes": 2, "grasped": 2, "dipped": 1, "success": 1},
+                 "not_followed": {"episodes": 2, "grasped": 1, "dipped": 1, "success": 0}}
+  with pytest.raises(ValueError, match=r"expected \[4, 2\]"):
+    ladder.outcome_by_choice([True] * 4, progress, stages[:2])
+
+
+def test_choice_rung_needs_an_env_that_names_its_alternatives(env):
+  ladder.check_choice(env)   # paint_place: its bowls
+  with pytest.raises(ValueError, match="object names no alternatives"):
+    ladder.check_choice(object())
+
+
 @pytest.mark.slow
 def test_choice_probe_of_a_planner_that_ignores_the_text(env):
   """A frozen planner (every frame x0) and an IDM stand-in that always reads the same tip

@@ -493,17 +493,49 @@ def choice_metrics(chosen, valid, own, seen_instruction) -> dict:
           "unseen_plans": int((valid & ~seen).sum())}
 
 
+def outcome_by_choice(followed, progress, stages: Sequence[str]) -> dict:
+  """Episodes split by whether their executed plan visited the alternative their instruction
+  names (bool[N] `followed`), with the count reaching each progress stage (bool[N, S]); host."""
+  followed, progress = np.asarray(followed, bool), np.asarray(progress, bool)
+  if progress.shape != (len(followed), len(stages)):
+    raise ValueError(f"progress has shape {progress.shape}; expected [{len(followed)}, "
+                     f"{len(stages)}] for stages {tuple(stages)}")
+  return {key: {"episodes": int(m.sum()),
+                **{st: int(progress[m, j].sum()) for j, st in enumerate(stages)}}
+          for key, m in (("followed", followed), ("not_followed", ~followed))}
+
+
+def executed_choices(env, agent, idm_params, goal, keys, x0, plan, label_steps):
+  """int32[B]: the alternative each executed episode's first plan (uint8 [B, T, H, W, 3],
+  first frame x0) visits; pure."""
+  states = jax.vmap(env.reset)(keys, goal)
+  acts = policy_lib.infer_actions(agent.idm_apply, idm_params, to_float(x0), to_float(plan))
+  tips = actions_lib.target_tip(acts, agent.execution.space)
+  return jax.vmap(lambda st, t: env.plan_choice(st, t, label_steps))(states, tips)
+
+
 def rung_choice(workdir: str, *, episodes: int = 64, batch_size: int = 16, seed: int = 0,
-                splits=("seen", "novel"), dirs=None, coarse_sampling=None, tsr_sampling=None
-                ) -> dict:
-  """Rung e: whether the plans follow the instruction (`choice_probe`, `choice_metrics`)."""
+                splits=("seen", "novel"), dirs=None, coarse_sampling=None, tsr_sampling=None,
+                execution=None, execute: bool = True) -> dict:
+  """Rung e: whether the plans follow the instruction (`choice_probe`, `choice_metrics`).
+
+  With `execute`, the evaluation's own episodes of the same scenes are also run
+  (open loop, `execution`): each is classified by whether its plan visited the named
+  alternative, with the progress stages each class reached (`outcome_by_choice`), so
+  that the planner's losses and the executor's are told apart.
+  """
   paths, env = _workdir_env(workdir, dirs)
   check_choice(env)
   built = policies.build_unipi(paths, env, policies.Options(
-      coarse_sampling=coarse_sampling or planner_lib.SampleConfig(), tsr_sampling=tsr_sampling))
+      coarse_sampling=coarse_sampling or planner_lib.SampleConfig(), tsr_sampling=tsr_sampling,
+      execution=execution or policy_lib.ExecutionConfig()))
   models, agent, encode = built.models, built.agent, built.encode
   params = {"coarse": models["planner"].params, "tsr": models["tsr"].params,
             "idm": models["idm"].params}
+  if execute and agent.execution.replan_every < policies.default_num_actions(
+      env, agent.execution.frame_stride):
+    raise ValueError(f"execution.replan_every={agent.execution.replan_every}: the choice rung "
+                     "classifies each episode by its one plan; execute open loop")
   n = policies.default_num_actions(env, agent.execution.frame_stride)
   steps = label_steps(min(n, agent.planner.horizon), agent.execution.frame_stride,
                       int(models["idm"].config.idm.action_offset))
@@ -511,6 +543,8 @@ def rung_choice(workdir: str, *, episodes: int = 64, batch_size: int = 16, seed:
       jax.vmap(env.reset)(keys, goal), goal))
   probe = jax.jit(lambda p, goal, keys, text, tsr_text: choice_probe(
       env, agent, p, goal, keys, text, tsr_text, steps))
+  visited = jax.jit(lambda p, goal, keys, x0, plan: executed_choices(
+      env, agent, p, goal, keys, x0, plan, steps))
   train_split = {tuple(g) for g in env.goal_table("seen").tolist()} if "seen" in splits else None
   t0, per_split = time.perf_counter(), {}
   for i, name in enumerate(splits):
@@ -533,9 +567,27 @@ def rung_choice(workdir: str, *, episodes: int = 64, batch_size: int = 16, seed:
       parts.append((chosen.T, valid, own, seen))
     keep = lambda a: np.concatenate([p[a] for p in parts])[:episodes]
     per_split[name] = choice_metrics(keep(0), keep(1), keep(2), keep(3))
-  cells = ", ".join(f"{s} own {_pct(m['own'])} / all {_pct(m['all'])} (chance "
-                    f"{_pct(m['chance'])}; unseen instructions {_pct(m['unseen_instructions'])})"
-                    for s, m in per_split.items())
+    if execute:
+      out = rollout_lib.run_batches(built.episode_fn, goals, batch_size, s, encode)
+      own_visit = np.concatenate([np.asarray(visited(
+          params["idm"], jnp.asarray(out.goal[j:j + batch_size]),
+          rollout_lib.episode_keys(s, np.arange(j, j + len(out.goal[j:j + batch_size]))),
+          jnp.asarray(out.frames[j:j + batch_size, 0]), jnp.asarray(out.plans[j:j + batch_size, 0])))
+          for j in range(0, episodes, batch_size)])
+      followed = own_visit == keep(2)
+      per_split[name]["executed"] = {
+          "own_followed": float(followed.mean()), "success": float(np.mean(out.success)),
+          **outcome_by_choice(followed, out.progress, env.PROGRESS_STAGES)}
+  def cell(s, m):
+    text = (f"{s} own {_pct(m['own'])} / all {_pct(m['all'])} (chance {_pct(m['chance'])}; "
+            f"unseen instructions {_pct(m['unseen_instructions'])})")
+    if "executed" in m:
+      e = m["executed"]
+      text += (f", executed: solved {e['followed'].get('success', 0)}/{e['followed']['episodes']}"
+               f" that followed, {e['not_followed'].get('success', 0)}/"
+               f"{e['not_followed']['episodes']} that did not")
+    return text
+  cells = ", ".join(cell(s, m) for s, m in per_split.items())
   row = {"metrics": per_split, "choice": getattr(env, "CHOICE", "alternative"),
          "episodes_per_split": episodes, "seed": seed, "coarse_sampling": str(agent.coarse),
          "tsr_sampling": str(agent.tsr), "train_steps": {k: m.step for k, m in models.items() if m},
@@ -548,8 +600,9 @@ def rung_choice(workdir: str, *, episodes: int = 64, batch_size: int = 16, seed:
 
 def run_ladder(workdir: str, rungs=RUNGS, *, episodes: int = 256, batch_size: int = 64,
                seed: int = 0, splits=("seen", "novel"), planner_episodes: Optional[int] = None,
-               dirs=None, coarse_sampling=None, tsr_sampling=None) -> dict:
-  """Runs the named rungs on `workdir`; returns {rung: row}. Unknown rungs: ValueError first."""
+               dirs=None, coarse_sampling=None, tsr_sampling=None, execution=None) -> dict:
+  """Runs the named rungs on `workdir`; returns {rung: row}. Unknown rungs: ValueError first.
+  `execution` (an ExecutionConfig) is the executor of the choice rung's episodes."""
   rungs = check_rungs(rungs)
   if episodes < 1 or batch_size < 1:
     raise ValueError(f"episodes={episodes}, batch_size={batch_size}; expected >= 1 each")
@@ -568,7 +621,7 @@ def run_ladder(workdir: str, rungs=RUNGS, *, episodes: int = 256, batch_size: in
     elif rung == "choice":
       out[rung] = rung_choice(workdir, episodes=planner_episodes or episodes,
                               coarse_sampling=coarse_sampling, tsr_sampling=tsr_sampling,
-                              **common)
+                              execution=execution, **common)
     else:
       out[rung] = rung_planner(workdir, episodes=planner_episodes or episodes,
                                coarse_sampling=coarse_sampling, tsr_sampling=tsr_sampling,
