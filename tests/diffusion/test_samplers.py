@@ -113,3 +113,63 @@ def test_dynamic_thresholding_by_hand():
   s0 = 1.5  # median of |x0| = (1 + 2) / 2; row 2's median 0.25 is raised to 1
   np.testing.assert_allclose(got[0], np.clip(x[0], -s0, s0) / s0, rtol=1e-6)
   np.testing.assert_allclose(got[1], x[1], rtol=1e-6)
+
+
+def _sdedit_moments(x_start, t_start, mean=MEAN, std=STD):
+  """Exact laws of the output when the chain starts at z = alpha x* + sigma eps, t = t_start.
+
+  For Gaussian data the probability-flow ODE maps z_t to m + s (z_t - alpha m) / r with
+  r^2 = alpha^2 s^2 + sigma^2 (it keeps the standardised value), so DDIM (eta 0) returns
+  N(m + s alpha (x* - m) / r, (s sigma / r)^2). The exact reverse SDE returns a draw of
+  p(x | z_t) = N(m + k (z_t - alpha m), s^2 sigma^2 / r^2), k = alpha s^2 / r^2, averaged
+  over eps: mean m + k alpha (x* - m), variance k^2 sigma^2 + s^2 sigma^2 / r^2.
+  """
+  t_min, t_max = np.arctan(np.exp(-10.0)), np.arctan(np.exp(10.0))
+  logsnr = -2.0 * np.log(np.tan(t_min + t_start * (t_max - t_min)))
+  alpha2 = 1.0 / (1.0 + np.exp(-logsnr))
+  alpha, sigma2 = np.sqrt(alpha2), 1.0 - alpha2
+  r = np.sqrt(alpha2 * std ** 2 + sigma2)
+  k = alpha * std ** 2 / r ** 2
+  ddim = (mean + std * alpha * (x_start - mean) / r, std * np.sqrt(sigma2) / r)
+  sde = (mean + k * alpha * (x_start - mean),
+         np.sqrt(k ** 2 * sigma2 + std ** 2 * sigma2 / r ** 2))
+  return ddim, sde
+
+
+@pytest.mark.parametrize("t_start", [0.3, 0.6])
+def test_part_way_start_matches_the_exact_gaussian_law(oracles, t_start):
+  """SDEdit: from x* = 1.5 noised to t_start, DDIM follows the ODE's affine map and the
+  ancestral chain the posterior; both against the closed forms of `_sdedit_moments`."""
+  x_start = jnp.full(SHAPE, 1.5)
+  fn = oracles.gaussian_denoiser(MEAN, STD)
+  run = lambda **kw: np.asarray(jax.jit(lambda nz: diffusion.sample(
+      fn, None, SHAPE, cond=None, schedule=SCHEDULE, num_steps=STEPS, noise=nz,
+      x_start=x_start, t_start=t_start, **kw))(NOISE))
+  (m_ode, s_ode), (m_sde, s_sde) = _sdedit_moments(1.5, t_start)
+  assert m_ode != pytest.approx(m_sde, abs=0.01)     # the two laws differ: the test can tell
+  for x, m, s in ((run(sampler="ddim"), m_ode, s_ode), (run(sampler="ancestral"), m_sde, s_sde)):
+    n = x.size
+    assert abs(x.mean() - m) < 5 * s / np.sqrt(n) + 2e-3, (x.mean(), m)
+    assert abs(x.std() - s) < 5 * s / np.sqrt(2 * n) + 2e-3, (x.std(), s)
+
+
+def test_part_way_start_at_t1_is_the_plain_chain(oracles):
+  """t_start = 1 with any x_start is the chain from pure noise (alpha(1) ~ 7e-5)."""
+  fn = oracles.gaussian_denoiser(MEAN, STD)
+  nz = NOISE[:17, :64]
+  plain = diffusion.sample(fn, None, nz.shape[1:], cond=None, schedule=SCHEDULE, num_steps=16,
+                           noise=nz)
+  start = diffusion.sample(fn, None, nz.shape[1:], cond=None, schedule=SCHEDULE, num_steps=16,
+                           noise=nz, x_start=jnp.ones(nz.shape[1:]), t_start=1.0)
+  np.testing.assert_allclose(np.asarray(start), np.asarray(plain), atol=1e-3)
+
+
+def test_part_way_start_rejects_bad_arguments(oracles):
+  fn = oracles.gaussian_denoiser(MEAN, STD)
+  kw = dict(cond=None, schedule=SCHEDULE, num_steps=4, noise=NOISE[:5, :8])
+  with pytest.raises(ValueError, match="t_start=0.5 starts part-way and needs x_start"):
+    diffusion.sample(fn, None, (8, 4), t_start=0.5, **kw)
+  with pytest.raises(ValueError, match=r"t_start must be a number in \(0, 1\], got 0"):
+    diffusion.sample(fn, None, (8, 4), x_start=jnp.zeros((8, 4)), t_start=0, **kw)
+  with pytest.raises(ValueError, match=r"x_start must have the sample shape \(8, 4\), got \(8, 3\)"):
+    diffusion.sample(fn, None, (8, 4), x_start=jnp.zeros((8, 3)), t_start=0.5, **kw)

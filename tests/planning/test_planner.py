@@ -122,3 +122,55 @@ def test_host_planner_numpy_in_out():
   assert np.abs(video.astype(int) - 206).max() <= 1
   with pytest.raises(ValueError, match="instructions"):
     host(np.stack([frame, frame]), ["one"])
+
+
+def _identity_x0(params, z, logsnr, cond):
+  """x0_hat = z / alpha: DDIM then ends at x_start + (sigma / alpha)(t_start) * eps."""
+  alpha = jnp.sqrt(jax.nn.sigmoid(logsnr))[:, None, None, None, None]
+  return z / alpha
+
+
+def _repeat_lowres(params, z, logsnr, cond):
+  return jnp.repeat(cond["lowres"], z.shape[1] // cond["lowres"].shape[1], axis=1)
+
+
+def _denoise(inputs, tsr_apply, t_start=0.002):
+  ff, text = inputs
+  video = jax.random.uniform(jax.random.PRNGKey(3), (B, TF, H, W, C), minval=-0.8, maxval=0.8)
+  models = P.PlannerModels(coarse_apply=_identity_x0, tsr_apply=tsr_apply,
+                           schedule=diffusion.cosine_schedule(), coarse_frames=TC,
+                           fine_frames=TF, frame_stride=2, prediction="x0")
+  out = jax.jit(lambda v, rng: P.denoise_plan(
+      {}, {}, ff, text, v, rng, models=models, t_start=t_start,
+      coarse=P.SampleConfig(0.0, "ddim", 3), tsr=P.SampleConfig(0.0, "ddim", 2)))(
+          video, jax.random.PRNGKey(4))
+  return np.asarray(video), np.asarray(out)
+
+
+def test_denoise_plan_starts_both_stages_from_the_given_video(inputs):
+  """At t_start = 0.002 (sigma / alpha = 0.003) an identity denoiser returns its start:
+  the TSR stage starts from the whole video, and it is conditioned on the coarse stage's
+  result, which started from the video's coarse frames (fine frames 1, 3, 5, ...)."""
+  video, out = _denoise(inputs, _identity_x0)
+  np.testing.assert_allclose(out, video, atol=0.02)
+  video, out = _denoise(inputs, _repeat_lowres)
+  coarse = video[:, 1::2]
+  np.testing.assert_allclose(out, np.repeat(coarse, 2, axis=1), atol=0.02)
+  assert np.abs(out - video).max() > 0.1        # the two checks differ: the wiring is seen
+
+
+def test_denoise_plan_noise_grows_with_t_start(inputs):
+  """From t_start = 0.5 (sigma / alpha = tan(pi / 4) = 1) the identity chain returns
+  x_start + eps, clipped to [-1, 1]: far from the start, unlike at 0.002."""
+  video, out = _denoise(inputs, _identity_x0, t_start=0.5)
+  assert np.abs(out - video).mean() > 0.3
+
+
+def test_denoise_plan_rejects_a_video_of_the_wrong_shape(inputs):
+  ff, text = inputs
+  with pytest.raises(ValueError, match=r"video has shape \(2, 9, 4, 6, 3\); expected"):
+    P.denoise_plan({}, {}, ff, text, jnp.zeros((B, TF - 1, H, W, C)), jax.random.PRNGKey(0),
+                   models=_models(), t_start=0.5, coarse=P.SampleConfig())
+  with pytest.raises(ValueError, match=r"t_start must be a number in \(0, 1\], got 1.5"):
+    P.denoise_plan({}, {}, ff, text, jnp.zeros((B, TF, H, W, C)), jax.random.PRNGKey(0),
+                   models=_models(), t_start=1.5, coarse=P.SampleConfig())

@@ -30,7 +30,7 @@ from unipi_jax.diffusion.objectives import x0_eps_from_prediction
 from unipi_jax.diffusion.priors import as_prior_tuple
 from unipi_jax.diffusion.schedules import alpha_sigma, batch_broadcast
 from unipi_jax.diffusion.thresholding import threshold_x0
-from unipi_jax.diffusion.validation import check_sample_args
+from unipi_jax.diffusion.validation import check_sample_args, check_start
 
 
 def update_coefficients(logsnr_t, logsnr_s, sampler, eta=0.0, var_interp=1.0):
@@ -68,7 +68,8 @@ def _estimate(z, logsnr, *, denoise_fn, cond, uncond, guidance_weight, predictio
 
 def sample(denoise_fn, rng, shape, *, cond, schedule, num_steps, sampler="ddim",
            guidance_weight=0.0, prior=None, noise=None, prediction="v", eta=0.0,
-           clip_x0=None, dynamic_threshold=None, uncond=None, var_interp=1.0):
+           clip_x0=None, dynamic_threshold=None, uncond=None, var_interp=1.0,
+           x_start=None, t_start=1.0):
   """Draws x0 [*shape] by reverse diffusion; pure, jittable and vmappable.
 
   Args:
@@ -96,6 +97,10 @@ def sample(denoise_fn, rng, shape, *, cond, schedule, num_steps, sampler="ddim",
     dynamic_threshold: Imagen's percentile p in (0, 1), e.g. 0.995 (range from clip_x0, else 1).
     uncond: the unconditional condition; defaults to zeros like `cond`.
     var_interp: ancestral variance interpolation gamma in [0, 1]; 1 = posterior variance.
+    x_start, t_start: start part-way (SDEdit): with `x_start` float[*shape] the chain
+      begins at z = alpha(t_start) x_start + sigma(t_start) noise[0] and runs its
+      num_steps over the grid t_i = t_start * i / N instead of from pure noise at
+      t = 1. t_start is a static float in (0, 1]; without x_start it must be 1.
 
   Returns:
     float32[*shape], the final x0 estimate.
@@ -126,7 +131,8 @@ def sample(denoise_fn, rng, shape, *, cond, schedule, num_steps, sampler="ddim",
       prediction=prediction, priors=priors, clip_x0=clip_x0, dynamic_threshold=dynamic_threshold)
   stochastic = _is_stochastic(sampler, eta)
   batch = shape[0]
-  logsnrs = schedule.logsnr(jnp.linspace(1.0, 0.0, num_steps + 1))
+  t_start = check_start(x_start, t_start, shape)
+  logsnrs = schedule.logsnr(jnp.linspace(t_start, 0.0, num_steps + 1))
 
   def noise_at(k):
     if noise is not None:
@@ -149,6 +155,9 @@ def sample(denoise_fn, rng, shape, *, cond, schedule, num_steps, sampler="ddim",
     return (z, x0), None
 
   z = noise_at(0)
+  if x_start is not None:
+    alpha0, sigma0 = alpha_sigma(logsnrs[0])
+    z = alpha0 * jnp.asarray(x_start, jnp.float32) + sigma0 * z
   for p in priors:
     z = p.init_z(z, jnp.full((batch,), logsnrs[0]))
   steps = jnp.arange(1, num_steps + 1)

@@ -51,6 +51,20 @@ def check_noise(noise, rng, shape, num_steps):
                      f"got {tuple(jnp.shape(noise))}")
 
 
+def check_start(x_start, t_start, shape):
+  """t_start as a float after checking it (and x_start's shape) for a part-way (SDEdit) start."""
+  if not _is_number(t_start) or not 0.0 < t_start <= 1.0:
+    raise ValueError(f"t_start must be a number in (0, 1], got {t_start!r}")
+  if x_start is None:
+    if t_start != 1.0:
+      raise ValueError(f"t_start={t_start!r} starts part-way and needs x_start (the data to "
+                       "noise to t_start); got x_start=None")
+  elif tuple(jnp.shape(x_start)) != tuple(shape):
+    raise ValueError(f"x_start must have the sample shape {tuple(shape)}, got "
+                     f"{tuple(jnp.shape(x_start))}")
+  return float(t_start)
+
+
 def check_guidance(guidance_weight, cond, uncond, batch):
   if _is_number(guidance_weight):
     if not math.isfinite(guidance_weight):

@@ -103,16 +103,63 @@ def _check_inputs(models: PlannerModels, first_frame, text) -> None:
                      f"coarse_frames={models.coarse_frames}")
 
 
-def _sample_stage(apply_fn, params, rng, shape, cond, models, cfg: SampleConfig, prior):
+def _sample_stage(apply_fn, params, rng, shape, cond, models, cfg: SampleConfig, prior,
+                  x_start=None, t_start=1.0):
   """One stage; guidance's unconditional branch drops the text only (`null_text`):
-  the first frame and the low-res video condition both branches."""
+  the first frame and the low-res video condition both branches. With `x_start` the
+  chain starts part-way, from x_start noised to `t_start` (SDEdit)."""
   denoise_fn = lambda z, logsnr, c: apply_fn(params, z, logsnr, c)
   w = float(cfg.guidance_weight)
   return diffusion.sample(
       denoise_fn, rng, shape, cond=cond, schedule=models.schedule,
       num_steps=int(cfg.num_steps), sampler=cfg.sampler,
       guidance_weight=w, prior=prior, uncond=null_text(cond) if w else None,
-      prediction=models.prediction, clip_x0=cfg.clip_x0)
+      prediction=models.prediction, clip_x0=cfg.clip_x0, x_start=x_start, t_start=t_start)
+
+
+def coarse_frames_of(models: PlannerModels, video):
+  """The coarse stage's frames [B, coarse_frames, ...] of a fine video [B, fine_frames, ...]:
+  coarse frame j is the observation (j + 1) * coarse_stride steps after x0, fine frame
+  (j + 1) * fine_frames / coarse_frames - 1."""
+  r = models.fine_frames // models.coarse_frames
+  return video[:, r - 1::r]
+
+
+def denoise_plan(coarse_params, tsr_params, first_frame, text, video, rng, *,
+                 models: PlannerModels, t_start: float, coarse: SampleConfig,
+                 tsr: Optional[SampleConfig] = None, tsr_text: Optional[dict] = None):
+  """The planner's version of a given video: SDEdit through both stages. Pure; jit-able.
+
+  `video` float[B, horizon, H, W, C] in [-1, 1] is laid out like a plan (frame i the
+  observation (i + 1) * frame_stride steps after `first_frame`), e.g. a demo's frames.
+  The coarse stage denoises the video's coarse frames from noise level `t_start`
+  (static, in (0, 1]); the TSR stage then denoises the whole video from `t_start`,
+  conditioned on that coarse result, as it is on a coarse plan at test time. The
+  output keeps the demo's motion (more of it the smaller t_start) in the look of the
+  planner's frames; the demo's actions remain its labels (the IDM's
+  `data.denoised` training set). `coarse.num_steps` / `tsr.num_steps` steps span
+  [t_start, 0]. Returns float[B, horizon, H, W, C] in [-1, 1].
+  """
+  _check_inputs(models, first_frame, text)
+  tsr_text = text if tsr_text is None else tsr_text
+  coarse = coarse.validate("coarse")
+  tsr = (tsr or coarse).validate("tsr")
+  b, h, w, c = first_frame.shape
+  if tuple(video.shape) != (b, models.horizon, h, w, c):
+    raise ValueError(f"video has shape {tuple(video.shape)}; expected [B, horizon, H, W, C] = "
+                     f"{(b, models.horizon, h, w, c)}")
+  rng_coarse, rng_tsr = jax.random.split(rng)
+  lowres = video if models.tsr_apply is None else coarse_frames_of(models, video)
+  out = _sample_stage(models.coarse_apply, coarse_params, rng_coarse, tuple(lowres.shape),
+                      dict(text, first_frame=first_frame), models, coarse, None,
+                      x_start=lowres, t_start=t_start)
+  out = jnp.clip(out, -1.0, 1.0)
+  if models.tsr_apply is not None:
+    out = _sample_stage(models.tsr_apply, tsr_params, rng_tsr, tuple(video.shape),
+                        dict(tsr_text, first_frame=first_frame, lowres=out), models, tsr, None,
+                        x_start=video, t_start=t_start)
+    out = jnp.clip(out, -1.0, 1.0)
+  return out
 
 
 def sample_plan(coarse_params, tsr_params, first_frame, text, rng, *,

@@ -49,7 +49,7 @@ def clip_span(config):
   return config.video.num_frames * config.video.stride
 
 
-def step_indices(config, step, num_episodes, episode_len):
+def step_indices(config, step, num_episodes, episode_len, frame_step=1):
   """{"episode": int32[B], "start": int32[B]} for `step`; pure in (seed, step).
 
   `episode_len` is T (frames per episode minus one). Planner/TSR clips start at
@@ -57,7 +57,9 @@ def step_indices(config, step, num_episodes, episode_len):
   `video.random_start` a fraction p in (0, 1] (or True: 1), a fraction p of the clips start at a uniform multiple of `video.start_stride` in
   [0, T - video.stride], so that a plan made from a mid-episode observation
   (closed-loop replanning) is in distribution; frames past the episode end
-  repeat its last frame. IDM pairs start uniformly in [0, T - frame_gap].
+  repeat its last frame. IDM pairs start uniformly in [0, T - frame_gap], at
+  multiples of `frame_step` when the data keeps only every frame_step-th frame
+  (a dataset of plan-stride episodes, e.g. `data.denoised`).
   """
   b, seed = config.train.batch_size, config.seed
   episode = episode_indices(seed, step, b, num_episodes)
@@ -65,6 +67,9 @@ def step_indices(config, step, num_episodes, episode_len):
   p = random_start_fraction(config)
   if config.kind in baselines.KINDS:
     start = baselines.step_starts(config, rng, b, episode_len)
+  elif config.kind == "idm" and frame_step > 1:
+    start = frame_step * rng.integers(0, (episode_len - config.idm.frame_gap) // frame_step + 1,
+                                      size=b)
   elif config.kind == "idm":
     start = rng.integers(0, episode_len - config.idm.frame_gap + 1, size=b)
   elif p > 0:
@@ -150,7 +155,7 @@ def select(config, data, idx, step=1):
   e, s = idx["episode"], idx["start"]
   if config.kind == "idm":
     gap = config.idm.frame_gap
-    frames = _take_frames(data["frames"], e, s[:, None] + xp.array([0, gap]))
+    frames = _take_frames(data["frames"], e, s[:, None] + xp.array([0, gap]), step)
     return {"frames": frames, "action": data["actions"][e, s + config.idm.action_offset]}
   v = config.video
   times = s[:, None] + v.stride * xp.arange(1, v.num_frames + 1)

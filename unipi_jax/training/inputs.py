@@ -104,6 +104,8 @@ def _split(arrays, n_train):
 def stored_frame_step(config, episode_len, stored_stride):
   """How many stored frames to skip so that one kept frame = `batches.frame_step` steps."""
   g = batches.frame_step(config, episode_len)
+  if config.kind == "idm" and stored_stride > 1 and config.idm.frame_gap % stored_stride == 0:
+    return stored_stride, 1   # pairs at multiples of the stored stride (`batches.step_indices`)
   if g % stored_stride:
     raise ValueError(f"the dataset stores every {stored_stride}-th frame, but kind={config.kind!r} "
                      f"with video.stride={config.video.stride}, video.lowres_stride="

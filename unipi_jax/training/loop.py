@@ -179,11 +179,11 @@ def compiled_step(run):
     fn = steps_lib.make_resident_step(cfg, run.train_step, bsh, g)
     step = jax.jit(fn, in_shardings=(run.state_shardings, repl, bsh), out_shardings=out,
                    donate_argnums=(0,))
-    return step, lambda s: (data, sharding.shard_batch(batches.step_indices(cfg, s, e, t), mesh))
+    return step, lambda s: (data, sharding.shard_batch(batches.step_indices(cfg, s, e, t, g), mesh))
   step = jax.jit(run.train_step, in_shardings=(run.state_shardings, bsh), out_shardings=out,
                  donate_argnums=(0,))
   return step, lambda s: (sharding.shard_batch(
-      batches.select(cfg, run.inputs.train, batches.step_indices(cfg, s, e, t), g), mesh),)
+      batches.select(cfg, run.inputs.train, batches.step_indices(cfg, s, e, t, g), g), mesh),)
 
 
 class Evaluator:
