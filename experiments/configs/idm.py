@@ -16,15 +16,24 @@ the episodes (A.2: 20k videos; `idm.num_episodes`).
   one H100:
     python -m experiments.train --config experiments/configs/idm.py:gpu \
         --workdir runs/idm --config.data.dir=DATA
+  fine-tuned on demos redrawn by the shipped planner (experiments.denoise_demos), from the
+  shipped IDM at its step (6000) for 300 more updates:
+    python -m experiments.train --config experiments/configs/idm.py:redrawn \
+        --workdir runs/idm_redrawn --config.data.dir=REDRAWN
   paper schedule (A.2):
     python -m experiments.train --config experiments/configs/idm.py \
         --workdir runs/idm_paper --config.data.dir=DATA
 """
+import os
+
 from experiments.configs import common
+
+PRETRAINED_IDM = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(
+    os.path.abspath(__file__)))), "pretrained", "paint_place", "idm")
 
 
 def get_config(arg=None):
-  variant = common.parse_variant(arg, ("tiny", "gpu"))
+  variant = common.parse_variant(arg, ("tiny", "gpu", "redrawn"))
   c = common.base_config("idm")
   c.model.name = "paper"
   c.model.overrides = common.idm_overrides()
@@ -41,6 +50,8 @@ def get_config(arg=None):
     c.optim.ema_decay = 0.999
   elif variant == "tiny":
     common.tiny(c)
+  elif variant == "redrawn":
+    _redrawn(c)
   if variant:
     _tip_flatten(c)
   return c
@@ -64,3 +75,27 @@ def _tip_flatten(c):
   c.idm.augment.generated_prob = 0.5
   c.idm.augment.blur_max = 1.0
   c.idm.augment.generated_noise = 0.08
+
+
+def _redrawn(c):
+  """The shipped IDM fine-tuned on a `data.denoised` dataset (frames at the plan stride).
+
+  Its geometry is the main job's (pairs 4 steps apart, the action 3 steps in); it starts
+  from the shipped parameters at their step, so num_steps counts from there. Batch 16
+  (a training step of this 128-channel, full-resolution network costs about 10 GFLOP an
+  example, so a 2-core CPU runs 300 updates in minutes, not hours), the gpu run's lr,
+  an EMA short enough to follow 300 updates, and 32 redrawn demos held out.
+  """
+  c.model.name = "gpu"
+  c.idm.frame_gap = 4
+  c.idm.action_offset = 3
+  c.train.init_from = PRETRAINED_IDM
+  c.train.num_steps = 6_300
+  c.train.batch_size = 16
+  c.train.checkpoint_every = 100
+  c.train.sample_every = 0
+  c.train.log_every = 25
+  c.optim.lr = 3e-4
+  c.optim.warmup_steps = 0
+  c.optim.ema_decay = 0.98
+  c.data.holdout = 32
