@@ -26,7 +26,8 @@ import jax.numpy as jnp
 
 from experiments.cli import run_main
 from unipi_jax.data import denoised
-from unipi_jax.eval import agent, pretrained, workdir as workdir_lib
+from unipi_jax.eval import agent, pretrained
+from unipi_jax.eval import workdir as workdir_lib
 from unipi_jax.eval.trained import load_trained
 from unipi_jax.planning import SampleConfig
 

@@ -10,7 +10,6 @@ this measures the IDM on the planner's frames with true labels. `--skip N`
 starts at episode N (e.g. past the episodes an IDM was fine-tuned on).
 """
 import argparse
-import json
 import os
 import sys
 

@@ -4,7 +4,6 @@ The planner is a stand-in whose denoisers return z / alpha, so a DDIM chain star
 t_start returns its start plus (sigma / alpha)(t_start) * eps: at t_start = 0.002 the
 redrawn frames equal the demo's within a uint8 level or two, at 0.7 they do not.
 """
-import os
 
 import jax
 import jax.numpy as jnp
@@ -13,10 +12,11 @@ import pytest
 
 from experiments.configs import idm as idm_config
 from unipi_jax import diffusion
-from unipi_jax.data import denoised, store, writer
+from unipi_jax.data import denoised, writer
 from unipi_jax.data.dataset import DemoDataset
 from unipi_jax.planning import planner as P
-from unipi_jax.training import batches, inputs as inputs_lib
+from unipi_jax.training import batches
+from unipi_jax.training import inputs as inputs_lib
 
 E, T, H, W = 6, 8, 4, 6          # episodes, control steps, frame size
 TF, TC, STRIDE = 4, 2, 2         # plan: 4 frames 2 steps apart (8 steps), coarse 2

@@ -19,7 +19,8 @@ def test_redrawn_config_matches_the_shipped_idm():
     assert c.idm[key] == shipped["idm"][key], key
   assert c.model.name == shipped["model"]["name"]
   assert c.model.overrides.head == shipped["model"]["overrides"]["head"]
-  step = json.load(open(os.path.join(c.train.init_from, "params.json")))["step"]
+  with open(os.path.join(c.train.init_from, "params.json")) as f:
+    step = json.load(f)["step"]
   assert c.train.num_steps > step                     # num_steps counts from the shipped step
   assert c.train.checkpoint_every <= c.train.num_steps - step
 

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -49,7 +49,7 @@ def check_t_starts(t_starts: Sequence[float]) -> tuple:
 
 def steps_for(t_start: float, num_steps: int) -> int:
   """Sampling steps over [t_start, 0] at the step size of `num_steps` over [1, 0] (>= 1)."""
-  return max(1, int(round(num_steps * t_start)))
+  return max(1, round(num_steps * t_start))
 
 
 def plan_view(arrays: dict, stored_stride: int, frame_stride: int, horizon: int) -> dict:

@@ -16,7 +16,7 @@ with true labels, the link the executor depends on. Pure apart from the jit.
 """
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
