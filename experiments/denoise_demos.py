@@ -25,14 +25,12 @@ import sys
 import jax.numpy as jnp
 
 from experiments.cli import run_main
+from experiments.evaluate import DEFAULT_PRETRAINED
 from unipi_jax.data import denoised
 from unipi_jax.eval import agent, pretrained
 from unipi_jax.eval import workdir as workdir_lib
 from unipi_jax.eval.trained import load_trained
 from unipi_jax.planning import SampleConfig
-
-DEFAULT_PRETRAINED = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-                                  "pretrained", "paint_place")
 
 
 def parse_args(argv):
