@@ -7,6 +7,11 @@ Writes the EMA parameters of DIR/{planner,tsr,idm} in bf16 (files of at most
 15 MiB), their configs and tokenizers, the environment manifest, PROVENANCE.json
 (commit, command, card, date, per-model steps and sizes) and the run's report as
 results.md. Evaluate them with `python -m experiments.evaluate --pretrained`.
+
+  python -m experiments.export_pretrained --model_run runs/idm_redrawn --out DIR
+
+exports one training run alone (e.g. an IDM fine-tune) as a shipped model folder,
+which `experiments.evaluate --pretrained --idm_dir DIR` reads in place of the shipped one.
 """
 import argparse
 import datetime
@@ -21,7 +26,9 @@ from unipi_jax.eval import export, pretrained
 def main(argv=None):
   p = argparse.ArgumentParser(prog="python -m experiments.export_pretrained", description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
-  p.add_argument("--workdir", required=True, help="a main-job workdir (data/, planner/, tsr/, idm/)")
+  p.add_argument("--workdir", default=None, help="a main-job workdir (data/, planner/, tsr/, idm/)")
+  p.add_argument("--model_run", default=None,
+                 help="instead of --workdir: one training run (e.g. an IDM fine-tune) to export alone")
   p.add_argument("--out", required=True)
   p.add_argument("--commit", default="", help="the commit that trained the models")
   p.add_argument("--command", default="", help="the command that trained them")
@@ -30,6 +37,15 @@ def main(argv=None):
   p.add_argument("--max_total_mb", type=float, default=48.0,
                  help="refuse an export larger than this many MB (1e6 bytes)")
   a = p.parse_args(sys.argv[1:] if argv is None else argv)
+  if (a.workdir is None) == (a.model_run is None):
+    raise ValueError("give exactly one of --workdir (a main-job workdir) and --model_run (one run)")
+  if a.model_run is not None:
+    if not os.path.exists(os.path.join(a.model_run, "config.json")):
+      raise FileNotFoundError(f"--model_run {a.model_run} has no config.json (expected a training run)")
+    m = export.export_model(a.model_run, a.out, dtype=a.dtype)
+    print(f"{a.model_run}: step {m['step']}, {m['params'] / 1e6:.2f}M parameters, "
+          f"{m['bytes'] / 1e6:.1f} MB -> {a.out}")
+    return m
   for kind in ("data",) + pretrained.MODELS:
     if not os.path.isdir(os.path.join(a.workdir, kind)):
       raise FileNotFoundError(f"--workdir {a.workdir} has no {kind}/ (expected a main-job workdir)")

@@ -99,14 +99,29 @@ def test_batches_are_padded_and_a_rerun_resumes_without_sampling(redrawn):
     _write(src, out, (0.002, 0.5), provenance={"planner": "stand-in"})
 
 
+def test_level_zero_keeps_the_rendered_frames_without_sampling(redrawn, tmp_path):
+  arrays, src, _, _, _ = redrawn
+  calls = []
+  _write(src, str(tmp_path / "mixed"), (0.0, 0.7), calls)
+  got = DemoDataset.open(str(tmp_path / "mixed")).load()
+  np.testing.assert_array_equal(got["t_start"], np.float32([0.0, 0.7] * 3))
+  kept = got["t_start"] == 0
+  np.testing.assert_array_equal(got["frames"][kept], arrays["frames"][kept, ::STRIDE])
+  assert np.abs(got["frames"][~kept, 1:].astype(int)
+                - arrays["frames"][~kept, STRIDE::STRIDE]).mean() > 20
+  assert len(calls) == 2                         # the 3 redrawn: one padded call a shard of 4
+
+
 def test_steps_scale_with_the_noise_level():
   assert [denoised.steps_for(t, 16) for t in (1.0, 0.5, 0.3, 0.01)] == [16, 8, 5, 1]
 
 
 def test_bad_arguments_are_named(redrawn, tmp_path):
   _, src, _, _, _ = redrawn
-  with pytest.raises(ValueError, match=r"t_starts=\[0.0\]; expected one or more noise levels"):
+  with pytest.raises(ValueError, match=r"t_starts=\[0.0\]; expected noise levels in \[0, 1\]"):
     _write(src, str(tmp_path / "a"), [0.0])
+  with pytest.raises(ValueError, match=r"t_starts=\[0.5, 1.5\]; expected noise levels"):
+    _write(src, str(tmp_path / "a2"), [0.5, 1.5])
   with pytest.raises(ValueError, match=r"episodes=7; the source .* holds 6"):
     _write(src, str(tmp_path / "b"), [0.5], episodes=7)
   short = {"frames": np.zeros((1, 5, H, W, 3), np.uint8), "actions": np.zeros((1, 4, 7))}

@@ -40,10 +40,12 @@ PER_FRAME = ("frames", "qpos")
 
 
 def check_t_starts(t_starts: Sequence[float]) -> tuple:
-  """The noise levels as a tuple of floats; ValueError unless each is in (0, 1]."""
+  """The noise levels as a tuple of floats; ValueError unless each is in [0, 1] and not all
+  are 0 (level 0 keeps an episode's rendered frames: a mix of rendered pairs)."""
   out = tuple(float(t) for t in t_starts)
-  if not out or any(not 0.0 < t <= 1.0 for t in out):
-    raise ValueError(f"t_starts={list(t_starts)!r}; expected one or more noise levels in (0, 1]")
+  if not out or any(not 0.0 <= t <= 1.0 for t in out) or not any(out):
+    raise ValueError(f"t_starts={list(t_starts)!r}; expected noise levels in [0, 1], "
+                     "at least one of them above 0")
   return out
 
 
@@ -95,7 +97,8 @@ def write_denoised(source_dir: str, out_dir: str, *, models, params, text_fn: Ca
     coarse_sampling, tsr_sampling: `planning.SampleConfig`s; their `num_steps` are the
       steps of a full chain, scaled by t_start (`steps_for`).
     t_starts: the noise levels, assigned to the episodes in turn (episode i gets
-      t_starts[i % len]).
+      t_starts[i % len]); level 0 keeps the episode's rendered frames, so that a run
+      trained on the output also sees rendered pairs.
     batch_size: episodes per jitted call (the last call of a level is padded).
     provenance: recorded under the manifest's config.denoised (e.g. the planner folder).
   Returns:
@@ -136,6 +139,9 @@ def write_denoised(source_dir: str, out_dir: str, *, models, params, text_fn: Ca
     video = np.empty_like(view["video"][ids])
     for t in t_starts:
       sel = np.flatnonzero(levels == np.float32(t))
+      if t == 0.0:                 # kept as rendered, at the plan's stride
+        video[sel] = view["video"][ids[sel]]
+        continue
       for s in range(0, len(sel), batch_size):
         part = sel[s:s + batch_size]
         video[part] = redraw(t, ids[part])

@@ -23,6 +23,21 @@ def _copy(src, dst):
   os.replace(dst + ".tmp", dst)
 
 
+def export_model(src: str, dst: str, *, dtype: str = "bfloat16", frame_shape=None,
+                 max_file_bytes: int = pretrained.MAX_FILE_BYTES) -> dict:
+  """Exports the EMA parameters of one training run `src` (e.g. an IDM fine-tune) to `dst`,
+  in the layout of a shipped model folder (config, tokenizer, params); {"step", "params", "bytes"}."""
+  model = load_trained(src, frame_shape=frame_shape)
+  _copy(os.path.join(src, checkpoint.CONFIG_FILE), os.path.join(dst, checkpoint.CONFIG_FILE))
+  if os.path.exists(os.path.join(src, inputs_lib.TOKENIZER_FILE)):
+    _copy(os.path.join(src, inputs_lib.TOKENIZER_FILE), os.path.join(dst, inputs_lib.TOKENIZER_FILE))
+  index = pretrained.write_params(dst, model.params, step=model.step, dtype=dtype,
+                                  max_file_bytes=max_file_bytes)
+  return {"step": model.step,
+          "params": int(sum(np.prod(m["shape"]) for m in index["params"].values())),
+          "bytes": sum(f["bytes"] for f in index["files"].values())}
+
+
 def export_workdir(workdir: str, out: str, *, provenance: dict, results_md: Optional[str] = None,
                    dtype: str = "bfloat16", frame_shape=None,
                    max_file_bytes: int = pretrained.MAX_FILE_BYTES) -> dict:
@@ -41,19 +56,10 @@ def export_workdir(workdir: str, out: str, *, provenance: dict, results_md: Opti
                      "episodes": manifest.get("episodes"),
                      "success_rate": manifest.get("success_rate")}, sort_keys=True)
   for kind in pretrained.MODELS:
-    src = os.path.join(workdir, kind)
-    model = load_trained(src, frame_shape=frame_shape)
-    dst = os.path.join(out, kind)
-    _copy(os.path.join(src, checkpoint.CONFIG_FILE), os.path.join(dst, checkpoint.CONFIG_FILE))
-    if os.path.exists(os.path.join(src, inputs_lib.TOKENIZER_FILE)):
-      _copy(os.path.join(src, inputs_lib.TOKENIZER_FILE), os.path.join(dst, inputs_lib.TOKENIZER_FILE))
-    index = pretrained.write_params(dst, model.params, step=model.step, dtype=dtype,
-                                    max_file_bytes=max_file_bytes)
-    size = sum(f["bytes"] for f in index["files"].values())
-    summary[kind] = {"step": model.step, "params": int(sum(np.prod(m["shape"]) for m in
-                                                          index["params"].values())),
-                     "bytes": size}
-    total += size
+    summary[kind] = export_model(os.path.join(workdir, kind), os.path.join(out, kind),
+                                 dtype=dtype, frame_shape=frame_shape,
+                                 max_file_bytes=max_file_bytes)
+    total += summary[kind]["bytes"]
   summary["total_bytes"] = total
   atomic.write_json(os.path.join(out, pretrained.PROVENANCE_FILE),
                     dict(provenance, models=summary), sort_keys=True)
