@@ -43,7 +43,8 @@ def parse_args(argv):
   p.add_argument("--out", required=True, help="output dataset directory")
   p.add_argument("--episodes", type=int, default=0, help="first N demos (0: all)")
   p.add_argument("--t_start", default="0.3,0.5,0.7",
-                 help="comma-separated noise levels in (0, 1], assigned to the demos in turn")
+                 help="comma-separated noise levels in [0, 1], assigned to the demos in turn "
+                      "(0: kept as rendered)")
   p.add_argument("--batch", type=int, default=16, help="demos per jitted call")
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--episodes_per_shard", type=int, default=256)

@@ -123,6 +123,18 @@ def test_export_round_trips_the_workdir_weights(workdir, tmp_path):
   with pytest.raises(ValueError, match="over --max_total_mb"):
     export_pretrained.main(["--workdir", workdir, "--out", str(tmp_path / "big"),
                             "--max_total_mb", "0.001"])
+  # one run alone (an IDM fine-tune): the shipped folder layout of that model
+  alone = str(tmp_path / "idm_alone")
+  m = export_pretrained.main(["--model_run", os.path.join(workdir, "idm"), "--out", alone])
+  assert m["step"] == 2 and m["bytes"] > 0
+  one = load_trained(alone, frame_shape=frame)
+  for a, b in zip(jax.tree.leaves(load_trained(os.path.join(out, "idm"), frame_shape=frame).params),
+                  jax.tree.leaves(one.params)):
+    np.testing.assert_array_equal(np.asarray(b), np.asarray(a))   # the same bf16 values
+  with pytest.raises(ValueError, match="exactly one of --workdir"):
+    export_pretrained.main(["--workdir", workdir, "--model_run", alone, "--out", alone])
+  with pytest.raises(FileNotFoundError, match="--model_run .* has no config.json"):
+    export_pretrained.main(["--model_run", str(tmp_path), "--out", alone])
 
 
 def test_unknown_setting_is_rejected():
