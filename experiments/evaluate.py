@@ -64,8 +64,9 @@ def parse_args(argv):
   p.add_argument("--replan_every", type=int, default=0,
                  help="closed loop: replan after this many plan actions (0: open loop)")
   p.add_argument("--action_mode", default="interpolate", choices=("interpolate", "hold"))
-  p.add_argument("--suction_threshold", type=float, default=0.5,
-                 help="suction is on where the IDM's suction probability exceeds this")
+  p.add_argument("--suction_threshold", type=float, default=None,
+                 help="suction is on where the IDM's suction probability exceeds this (default "
+                      "0.5, or the shipped weights' setting)")
   p.add_argument("--num_actions", type=int, default=0, help="plan actions per episode (0: cover it)")
   p.add_argument("--videos", type=int, default=4, help="plan/rollout GIFs per split")
   for k in ("data", "planner", "tsr", "idm", "policy"):
@@ -94,7 +95,8 @@ def apply_defaults(a):
     a.workdir = a.pretrained
     a.episodes = PRETRAINED_EPISODES if a.episodes is None else a.episodes
     a.out = a.out or PRETRAINED_OUT
-    for k in ("num_steps", "tsr_num_steps", "guidance_weight", "tsr_guidance_weight"):
+    for k in ("num_steps", "tsr_num_steps", "guidance_weight", "tsr_guidance_weight",
+              "suction_threshold"):
       if getattr(a, k) is None and k in sampling:
         setattr(a, k, sampling[k])
   if a.workdir is None:
@@ -103,6 +105,7 @@ def apply_defaults(a):
     raise ValueError("--episodes is required with --workdir")
   a.num_steps = 32 if a.num_steps is None else a.num_steps
   a.guidance_weight = 1.0 if a.guidance_weight is None else a.guidance_weight
+  a.suction_threshold = 0.5 if a.suction_threshold is None else a.suction_threshold
   return a
 
 

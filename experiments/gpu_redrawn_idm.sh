@@ -54,6 +54,8 @@ stage() {
 }
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee -a "$LOG"
 SKIP=$(( EPISODES - HOLD ))
+# the fine-tune counts its updates from the shipped IDM's step
+START=$(python3 -c "import json; print(json.load(open('pretrained/paint_place/idm/params.json'))['step'])")
 # the demos' programs (physics, IK, rendering) compile with autotuning off, as the main job's
 stage demos 60 "$ROOT/demos/manifest.json" -- env XLA_FLAGS=--xla_gpu_autotune_level=0 python3 -m experiments.generate_data --task paint_place \
   --split seen --episodes "$EPISODES" --out "$ROOT/demos" --batch "$GEN_BATCH" --seed 11 --frame_stride 4 \
@@ -64,7 +66,7 @@ stage redraw 90 "$ROOT/redrawn/manifest.json" -- python3 -m experiments.denoise_
   --no_progress &&
 stage finetune 90 "$ROOT/idm.done" -- bash -c "python3 -m experiments.train \
   --config experiments/configs/idm.py:redrawn --workdir $ROOT/idm --config.data.dir=$ROOT/redrawn \
-  --config.train.batch_size=$FT_BATCH --config.train.num_steps=$(( 6000 + STEPS )) \
+  --config.train.batch_size=$FT_BATCH --config.train.num_steps=$(( START + STEPS )) \
   --config.data.holdout=$HOLD --config.optim.ema_decay=0.995 --config.train.checkpoint_every=500 \
   --config.train.log_every=100 && touch $ROOT/idm.done" &&
 stage export 30 "$ROOT/idm_export/params.json" -- python3 -m experiments.export_pretrained \

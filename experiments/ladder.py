@@ -46,8 +46,9 @@ def parse_args(argv):
   p.add_argument("--guidance_tsr", type=float, default=None)
   p.add_argument("--num_steps", type=int, default=32, help="coarse sampling steps")
   p.add_argument("--tsr_num_steps", type=int, default=None)
-  p.add_argument("--suction_threshold", type=float, default=0.5,
-                 help="the executor's suction threshold in the choice rung's episodes")
+  p.add_argument("--suction_threshold", type=float, default=None,
+                 help="the executor's suction threshold in the choice rung's episodes (default "
+                      "0.5, or the shipped weights' setting)")
   for k in ("data", "planner", "tsr", "idm"):
     p.add_argument(f"--{k}_dir", default=None, help=f"override DIR/{k}")
   return p.parse_args(argv)
@@ -65,6 +66,9 @@ def main(argv=None):
     for k in ("data", "planner", "tsr", "idm"):
       setattr(a, f"{k}_dir", getattr(a, f"{k}_dir") or os.path.join(a.pretrained, k))
     a.workdir = PRETRAINED_OUT
+    if a.suction_threshold is None:
+      a.suction_threshold = pretrained.shipped_eval(a.pretrained).get("suction_threshold")
+  a.suction_threshold = 0.5 if a.suction_threshold is None else a.suction_threshold
   coarse = SampleConfig(a.guidance_coarse, "ddim", a.num_steps)
   tsr = SampleConfig(a.guidance_coarse if a.guidance_tsr is None else a.guidance_tsr, "ddim",
                      a.tsr_num_steps or a.num_steps)

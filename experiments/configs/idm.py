@@ -17,13 +17,14 @@ the episodes (A.2: 20k videos; `idm.num_episodes`).
     python -m experiments.train --config experiments/configs/idm.py:gpu \
         --workdir runs/idm --config.data.dir=DATA
   fine-tuned on demos redrawn by the shipped planner (experiments.denoise_demos), from the
-  shipped IDM at its step (6000) for 300 more updates:
+  shipped IDM at its step (pretrained/paint_place/idm/params.json) for 300 more updates:
     python -m experiments.train --config experiments/configs/idm.py:redrawn \
         --workdir runs/idm_redrawn --config.data.dir=REDRAWN
   paper schedule (A.2):
     python -m experiments.train --config experiments/configs/idm.py \
         --workdir runs/idm_paper --config.data.dir=DATA
 """
+import json
 import os
 
 from experiments.configs import common
@@ -77,6 +78,15 @@ def _tip_flatten(c):
   c.idm.augment.generated_noise = 0.08
 
 
+def _shipped_step():
+  """The shipped IDM's step (its params.json), from which the redrawn variant counts."""
+  path = os.path.join(PRETRAINED_IDM, "params.json")
+  if not os.path.exists(path):
+    raise FileNotFoundError(f"idm.py:redrawn starts from the shipped IDM; {path} is missing")
+  with open(path) as f:
+    return int(json.load(f)["step"])
+
+
 def _redrawn(c):
   """The shipped IDM fine-tuned on a `data.denoised` dataset (frames at the plan stride).
 
@@ -90,7 +100,7 @@ def _redrawn(c):
   c.idm.frame_gap = 4
   c.idm.action_offset = 3
   c.train.init_from = PRETRAINED_IDM
-  c.train.num_steps = 6_300
+  c.train.num_steps = _shipped_step() + 300
   c.train.batch_size = 16
   c.train.checkpoint_every = 100
   c.train.sample_every = 0

@@ -57,6 +57,21 @@ def test_the_suction_threshold_reaches_the_executor():
     policies.options_from_config(e)
 
 
+def test_the_shipped_suction_threshold_is_the_default_of_pretrained(tmp_path):
+  from experiments import evaluate
+  shipped = tmp_path / "shipped"
+  os.makedirs(shipped)
+  (shipped / "PROVENANCE.json").write_text(json.dumps({"eval": {"suction_threshold": 0.98,
+                                                                  "num_steps": 16}}))
+  a = evaluate.apply_defaults(evaluate.parse_args(["--pretrained", str(shipped)]))
+  assert a.suction_threshold == 0.98 and a.num_steps == 16
+  a = evaluate.apply_defaults(evaluate.parse_args(["--pretrained", str(shipped),
+                                                   "--suction_threshold", "0.6"]))
+  assert a.suction_threshold == 0.6                       # the flag wins
+  a = evaluate.apply_defaults(evaluate.parse_args(["--workdir", "w", "--episodes", "1"]))
+  assert a.suction_threshold == 0.5                       # a run of one's own: the executor's default
+
+
 def test_train_batch_size_zero_and_changed_config(tmp_path):
   out = _run("experiments.train", f"--config={IDM}:tiny", f"--workdir={tmp_path / 'w'}",
              "--config.train.batch_size=0")

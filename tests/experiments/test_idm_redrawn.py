@@ -21,14 +21,14 @@ def test_redrawn_config_matches_the_shipped_idm():
   assert c.model.overrides.head == shipped["model"]["overrides"]["head"]
   with open(os.path.join(c.train.init_from, "params.json")) as f:
     step = json.load(f)["step"]
-  assert c.train.num_steps > step                     # num_steps counts from the shipped step
+  assert c.train.num_steps == step + 300              # num_steps counts from the shipped step
   assert c.train.checkpoint_every <= c.train.num_steps - step
 
 
 def test_commands_name_bad_flags_before_loading(tmp_path):
-  with pytest.raises(ValueError, match=r"t_starts=\['0', '0.5'\]"):
+  with pytest.raises(ValueError, match=r"t_starts=\['0.5', '1.5'\]"):
     denoise_demos.main(["--pretrained", "--data", str(tmp_path), "--out", str(tmp_path / "o"),
-                        "--t_start", "0,0.5"])
+                        "--t_start", "0.5,1.5"])
   with pytest.raises(ValueError, match="not both"):
     denoise_demos.main(["--data", str(tmp_path), "--out", str(tmp_path / "o")])
   with pytest.raises(ValueError, match=r"--thresholds='0.5,1'"):

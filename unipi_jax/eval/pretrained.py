@@ -42,6 +42,15 @@ DTYPES = ("bfloat16", "float16", "float32")
 MAX_FILE_BYTES = 15 * 2**20
 
 
+def shipped_eval(folder: str) -> dict:
+  """The evaluation settings recorded with shipped weights (PROVENANCE.json's "eval"; {} if none)."""
+  path = os.path.join(folder, PROVENANCE_FILE)
+  if not os.path.exists(path):
+    return {}
+  with open(path) as f:
+    return json.load(f).get("eval", {})
+
+
 def is_exported(folder: str) -> bool:
   """Whether `folder` holds an exported model (a params.json index)."""
   return os.path.exists(os.path.join(folder, INDEX_FILE))
