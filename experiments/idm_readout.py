@@ -34,6 +34,16 @@ def parse_args(argv):
   return p.parse_args(argv)
 
 
+def short_names(paths):
+  """{path: its last folder name, or as many trailing folders as keep the names apart}."""
+  parts = {p: os.path.normpath(os.path.abspath(p)).split(os.sep) for p in paths}
+  for k in range(1, max(len(v) for v in parts.values()) + 1):
+    names = {p: "/".join(v[-k:]) for p, v in parts.items()}
+    if len(set(names.values())) == len(set(paths)):
+      return names
+  return {p: p for p in paths}
+
+
 def main(argv=None):
   a = parse_args(sys.argv[1:] if argv is None else argv)
   thresholds = [float(t) for t in a.thresholds.split(",")]
@@ -52,12 +62,14 @@ def main(argv=None):
     stride = int((ds.manifest.get("config") or {}).get("frame_stride", 1))
     datasets[d] = ({k: v[a.skip:stop] for k, v in arrays.items()}, stride)
   rows = {}
-  for path in a.idm.split(","):
+  idms, datas = a.idm.split(","), list(datasets)
+  idm_names, data_names = short_names(idms), short_names(datas)
+  for path in idms:
     any_data = next(iter(datasets.values()))[0]["frames"]
     idm = load_trained(path, frame_shape=tuple(any_data.shape[2:]))
     fn = lambda x, idm=idm: idm.predict_actions(x)
     for d, (arrays, stride) in datasets.items():
-      name = f"{os.path.basename(os.path.normpath(path))} on {os.path.basename(os.path.normpath(d))}"
+      name = f"{idm_names[path]} on {data_names[d]}"
       rows[name] = idm_readout.readout(
           fn, space_of_config(idm.config), arrays["frames"], arrays["actions"],
           stored_stride=stride, frame_gap=idm.config.idm.frame_gap,

@@ -33,3 +33,10 @@ def test_commands_name_bad_flags_before_loading(tmp_path):
     denoise_demos.main(["--data", str(tmp_path), "--out", str(tmp_path / "o")])
   with pytest.raises(ValueError, match=r"--thresholds='0.5,1'"):
     idm_readout.main(["--idm", str(tmp_path), "--data", str(tmp_path), "--thresholds", "0.5,1"])
+
+
+def test_readout_rows_keep_two_runs_of_the_same_folder_name_apart():
+  names = idm_readout.short_names(["pretrained/paint_place/idm", "/tmp/mix/idm", "runs/b"])
+  assert names == {"pretrained/paint_place/idm": "paint_place/idm", "/tmp/mix/idm": "mix/idm",
+                   "runs/b": "runs/b"}
+  assert idm_readout.short_names(["a/x", "b/y"]) == {"a/x": "x", "b/y": "y"}
