@@ -25,6 +25,11 @@ LEVELS=${LEVELS:-0,0.3,0.5,0.7}; EVAL_EPISODES=${EVAL_EPISODES:-400}; HOLD=${HOL
 # batch sizes (a CPU dry run sets them small): demos, redraw, fine-tune, evaluation
 GEN_BATCH=${GEN_BATCH:-512}; REDRAW_BATCH=${REDRAW_BATCH:-256}; FT_BATCH=${FT_BATCH:-256}
 EVAL_BATCH=${EVAL_BATCH:-100}
+# PIPELINE=0 skips stages 1-5; EVALS lists the evaluations IDM:THRESHOLD in order, IDM one of
+# redrawn (the fine-tune), shipped, other (OTHER_IDM, an IDM folder), closed (the shipped
+# IDM, replanning every 5 plan actions, on the first half of the scenes)
+PIPELINE=${PIPELINE:-1}; EVALS=${EVALS:-redrawn:0.5 redrawn:0.98 shipped:0.98 shipped:0.5}
+OTHER_IDM=${OTHER_IDM:-}
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" "$ROOT"
 T0=$(date +%s)
 # the carried wheels (BUILD.md section 4), unless mujoco-mjx is installed already
@@ -57,6 +62,7 @@ SKIP=$(( EPISODES - HOLD ))
 # the fine-tune counts its updates from the shipped IDM's step
 START=$(python3 -c "import json; print(json.load(open('pretrained/paint_place/idm/params.json'))['step'])")
 # the demos' programs (physics, IK, rendering) compile with autotuning off, as the main job's
+if [ "$PIPELINE" = 1 ]; then
 stage demos 60 "$ROOT/demos/manifest.json" -- env XLA_FLAGS=--xla_gpu_autotune_level=0 python3 -m experiments.generate_data --task paint_place \
   --split seen --episodes "$EPISODES" --out "$ROOT/demos" --batch "$GEN_BATCH" --seed 11 --frame_stride 4 \
   --episodes_per_shard 1024 --no_progress &&
@@ -76,16 +82,21 @@ stage readout 40 "$ROOT/readout.json" -- python3 -m experiments.idm_readout \
   --idm "pretrained/paint_place/idm,$ROOT/idm_export" --data "$ROOT/demos,$ROOT/redrawn" \
   --skip "$SKIP" --episodes "$HOLD" --thresholds 0.5,0.98 --batch 512 --out "$ROOT/readout.json"
 cp "$ROOT/readout.json" "$OUT/" 2>/dev/null
+fi
 # the evaluation's sampling: the main job's (run 5's) settings
 EVAL="--seed 100 --episodes $EVAL_EPISODES --batch $EVAL_BATCH --num_steps 16 --tsr_num_steps 8 \
   --guidance_coarse 1 --guidance_tsr 0 --videos 2"
-for spec in redrawn:0.5 redrawn:0.98 shipped:0.98 shipped:0.5; do
+for spec in $EVALS; do
   idm=${spec%%:*}; t=${spec##*:}
-  dir=$ROOT/eval_${idm}_t$t
-  args=""; [ "$idm" = redrawn ] && args="--idm_dir $ROOT/idm_export"
-  [ "$idm" = redrawn ] && [ ! -e "$ROOT/idm_export/params.json" ] && continue
-  stage "eval_${idm}_t$t" 100 "$dir/results.json" -- python3 -m experiments.evaluate $PLANNER $args \
-    $EVAL --suction_threshold "$t" --out "$dir"
+  name=eval_${idm}_t$t; dir=$ROOT/$name
+  case $idm in
+    redrawn) args="--idm_dir $ROOT/idm_export"; [ -e "$ROOT/idm_export/params.json" ] || continue ;;
+    other) args="--idm_dir $OTHER_IDM" ;;
+    closed) args="--replan_every 5 --episodes $(( EVAL_EPISODES / 2 ))" ;;
+    *) args="" ;;
+  esac
+  stage "$name" 100 "$dir/results.json" -- python3 -m experiments.evaluate $PLANNER $EVAL $args \
+    --suction_threshold "$t" --out "$dir"
 done
 ( cd "$ROOT" && tar czf "$OUT/eval.tar.gz" --ignore-failed-read eval_*/results.json eval_*/report.md \
     eval_*/*_00.gif readout.json redrawn/manifest.json idm/metrics.jsonl 2>/dev/null )

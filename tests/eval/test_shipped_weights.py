@@ -26,6 +26,10 @@ def test_shipped_folder_is_complete_and_small():
   for key in ("commit", "command", "card", "date", "table", "models"):
     assert prov[key], key
   assert len(prov["commit"]) == 40
+  assert 0.0 < prov["eval"].get("suction_threshold", 0.5) < 1.0   # the executor's, as evaluated
+  if "idm_fine_tune" in prov:     # an IDM trained after the run: its own provenance
+    tune = prov["idm_fine_tune"]
+    assert len(tune["commit"]) == 40 and tune["command"] and tune["card"] and tune["date"]
   total = 0
   for kind in pretrained.MODELS:
     folder = os.path.join(SHIPPED, kind)
