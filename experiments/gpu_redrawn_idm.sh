@@ -17,7 +17,7 @@
 #      split, batch 100: run 5's table, whose shipped IDM read at 0.5) with the fine-tuned IDM
 #      at thresholds 0.5 and 0.98, then with the shipped IDM at 0.98 and 0.5.
 # A stage starts only if BUDGET_S leaves it its expected time. Logs and results come
-# back under $OUT (stages.log, readout.json, eval.tar.gz).
+# back under $OUT (stages.log, readout.json, idm_redrawn.tar.gz, eval.tar.gz).
 set -uo pipefail
 BUDGET=${1:?seconds}; ROOT=${2:-runs/redrawn}
 PLANNER=${PLANNER:---pretrained}; EPISODES=${EPISODES:-4096}; STEPS=${STEPS:-2000}
@@ -30,7 +30,7 @@ EVAL_BATCH=${EVAL_BATCH:-100}
 # IDM, replanning every 5 plan actions, on the first half of the scenes)
 PIPELINE=${PIPELINE:-1}; EVALS=${EVALS:-redrawn:0.5 redrawn:0.98 shipped:0.98 shipped:0.5}
 OTHER_IDM=${OTHER_IDM:-}
-OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" "$ROOT"
+OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" "$ROOT/logs"
 T0=$(date +%s)
 # the carried wheels (BUILD.md section 4), unless mujoco-mjx is installed already
 if ! python3 -c "import mujoco.mjx" 2>/dev/null; then
@@ -51,11 +51,19 @@ stage() {
   if [ -e "$done" ]; then echo "$name: done before" | tee -a "$LOG"; return 0; fi
   if [ "$(left)" -lt "$need" ]; then echo "$name: skipped, $(left) s left < $need" | tee -a "$LOG"; return 1; fi
   local t=$(date +%s)
-  timeout "$(left)" "$@" > "$OUT/$name.log" 2>&1
+  timeout "$(left)" "$@" > "$ROOT/logs/$name.log" 2>&1
   local rc=$?
   echo "$name: rc $rc in $(( $(date +%s) - t )) s" | tee -a "$LOG"
-  tail -3 "$OUT/$name.log" >> "$LOG"
+  tail -3 "$ROOT/logs/$name.log" >> "$LOG"
+  pack
   return $rc
+}
+# what comes back (at most 8 files under $OUT): stages.log, readout.json, idm_redrawn.tar.gz and
+# eval.tar.gz (the evaluations' tables and a GIF each, the stage logs), refreshed after every stage
+pack() {
+  ( cd "$ROOT" && tar czf "$OUT/eval.tar.gz.tmp" --ignore-failed-read eval_*/results.json \
+      eval_*/report.md eval_*/*_00.gif readout.json redrawn/manifest.json idm/metrics.jsonl logs \
+      2>/dev/null; mv "$OUT/eval.tar.gz.tmp" "$OUT/eval.tar.gz" )
 }
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee -a "$LOG"
 SKIP=$(( EPISODES - HOLD ))
@@ -98,7 +106,6 @@ for spec in $EVALS; do
   stage "$name" 100 "$dir/results.json" -- python3 -m experiments.evaluate $PLANNER $EVAL $args \
     --suction_threshold "$t" --out "$dir"
 done
-( cd "$ROOT" && tar czf "$OUT/eval.tar.gz" --ignore-failed-read eval_*/results.json eval_*/report.md \
-    eval_*/*_00.gif readout.json redrawn/manifest.json idm/metrics.jsonl 2>/dev/null )
+pack
 echo "total $(( $(date +%s) - T0 )) s" | tee -a "$LOG"
 ls -la "$OUT"
