@@ -7,6 +7,8 @@ each demo's plan-stride frames are noised to a level t_start and denoised by
 the planner (`planning.planner.denoise_plan`, SDEdit through both stages),
 from the demo's first frame and instruction. The result keeps the demo's
 motion in the planner's look, and the demo's actions stay its labels.
+Level 0 keeps a demo as rendered (no sampling), so that a run trained on the
+output also sees rendered pairs.
 
 The output is an ordinary demo dataset (`data.store`) whose frames are stored
 every `frame_stride` control steps (the plan's stride, recorded as the
