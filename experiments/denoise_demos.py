@@ -64,8 +64,7 @@ def sampling(a):
     path = os.path.join(a.pretrained, pretrained.PROVENANCE_FILE)
     if not os.path.exists(path):
       raise FileNotFoundError(f"--pretrained {a.pretrained}: no {pretrained.PROVENANCE_FILE}")
-    with open(path) as f:
-      prov = json.load(f).get("eval", {})
+    prov = pretrained.shipped_eval(a.pretrained)
   pick = lambda v, k, d: v if v is not None else prov.get(k, d)
   steps = pick(a.num_steps, "num_steps", 32)
   coarse = SampleConfig(guidance_weight=pick(a.guidance_coarse, "guidance_weight", 1.0),

@@ -90,8 +90,7 @@ def apply_defaults(a):
     if not os.path.exists(prov_path):
       raise FileNotFoundError(f"--pretrained {a.pretrained}: no {pretrained.PROVENANCE_FILE} "
                               "(expected a folder written by experiments.export_pretrained)")
-    with open(prov_path) as f:
-      sampling = json.load(f).get("eval", {})
+    sampling = pretrained.shipped_eval(a.pretrained)
     a.workdir = a.pretrained
     a.episodes = PRETRAINED_EPISODES if a.episodes is None else a.episodes
     a.out = a.out or PRETRAINED_OUT
