@@ -75,16 +75,15 @@ def sampling(a):
   return coarse, tsr
 
 
-def main(argv=None):
-  a = parse_args(sys.argv[1:] if argv is None else argv)
-  if (a.workdir is None) == (a.pretrained is None):
-    raise ValueError("give --workdir DIR (a main-job workdir) or --pretrained [DIR], not both")
-  t_starts = denoised.check_t_starts(a.t_start.split(","))   # before anything loads
-  if a.batch < 1 or a.episodes < 0:
-    raise ValueError(f"--batch={a.batch}, --episodes={a.episodes}; expected >= 1 and >= 0")
-  coarse_cfg, tsr_cfg = sampling(a)
-  root = a.pretrained or a.workdir
-  env = workdir_lib.env_from_dataset(a.data)
+def redraw_demos(root, data, out, *, coarse_sampling, tsr_sampling, t_starts, episodes=0,
+                 batch=16, seed=0, episodes_per_shard=256, overwrite=False, progress=True):
+  """The demos of `data` redrawn by the planner of `root` (a main-job workdir or a folder of
+  shipped weights: its planner/ and, when present, tsr/) into the dataset `out`; its manifest.
+
+  `episodes` 0 redraws all of them. Resumable (`data.denoised.write_denoised`).
+  """
+  t_starts = denoised.check_t_starts(t_starts)
+  env = workdir_lib.env_from_dataset(data)
   shape = (env.config.height, env.config.width, 3)
   dirs = workdir_lib.paths(root)
   coarse = load_trained(dirs["planner"], frame_shape=shape)
@@ -97,16 +96,30 @@ def main(argv=None):
     text = as_jnp(coarse.text_cond(instructions))
     return text, as_jnp((tsr or coarse).text_cond(instructions))
 
-  episodes = a.episodes or len(denoised.DemoDataset.open(a.data))
-  m = denoised.write_denoised(
-      a.data, a.out, models=models, params={"coarse": coarse.params,
-                                            "tsr": tsr.params if tsr else None},
-      text_fn=text_fn, coarse_sampling=coarse_cfg, tsr_sampling=tsr_cfg, t_starts=t_starts,
-      episodes=episodes, batch_size=a.batch, seed=a.seed,
-      episodes_per_shard=a.episodes_per_shard, overwrite=a.overwrite, progress=not a.no_progress,
+  episodes = episodes or len(denoised.DemoDataset.open(data))
+  return denoised.write_denoised(
+      data, out, models=models, params={"coarse": coarse.params,
+                                        "tsr": tsr.params if tsr else None},
+      text_fn=text_fn, coarse_sampling=coarse_sampling, tsr_sampling=tsr_sampling,
+      t_starts=t_starts, episodes=episodes, batch_size=batch, seed=seed,
+      episodes_per_shard=episodes_per_shard, overwrite=overwrite, progress=progress,
       provenance={"planner": os.path.abspath(dirs["planner"]), "planner_step": coarse.step,
                   "tsr": os.path.abspath(dirs["tsr"]) if tsr else None,
                   "tsr_step": tsr.step if tsr else None})
+
+
+def main(argv=None):
+  a = parse_args(sys.argv[1:] if argv is None else argv)
+  if (a.workdir is None) == (a.pretrained is None):
+    raise ValueError("give --workdir DIR (a main-job workdir) or --pretrained [DIR], not both")
+  t_starts = denoised.check_t_starts(a.t_start.split(","))   # before anything loads
+  if a.batch < 1 or a.episodes < 0:
+    raise ValueError(f"--batch={a.batch}, --episodes={a.episodes}; expected >= 1 and >= 0")
+  coarse_cfg, tsr_cfg = sampling(a)
+  m = redraw_demos(a.pretrained or a.workdir, a.data, a.out, coarse_sampling=coarse_cfg,
+                   tsr_sampling=tsr_cfg, t_starts=t_starts, episodes=a.episodes, batch=a.batch,
+                   seed=a.seed, episodes_per_shard=a.episodes_per_shard, overwrite=a.overwrite,
+                   progress=not a.no_progress)
   print(json.dumps({"out": a.out, "episodes": m["episodes"], "t_starts": list(t_starts)}))
   return m
 

@@ -28,6 +28,7 @@ from experiments.cli import run_main
 from experiments.configs.common import eval_config
 from unipi_jax.envs import suites
 from unipi_jax.eval import policies, pretrained
+from unipi_jax.eval import workdir as workdir_lib
 
 
 def parse_args(argv):
@@ -100,6 +101,15 @@ def apply_defaults(a):
         setattr(a, k, sampling[k])
   if a.workdir is None:
     raise ValueError("give --workdir DIR (a main-job workdir) or --pretrained [DIR]")
+  # a main-job workdir whose redraw stage fine-tuned the IDM: that IDM, at its threshold
+  redrawn = None if a.pretrained is not None else workdir_lib.redrawn_idm(a.workdir)
+  if redrawn and a.idm_dir is None and a.policy in ("unipi", "idm_oracle"):
+    a.idm_dir = redrawn["dir"]
+    if a.suction_threshold is None:
+      a.suction_threshold = redrawn["suction_threshold"]
+    print(f"[evaluate] the IDM of {a.idm_dir} (fine-tuned on redrawn demos; --idm_dir "
+          f"{os.path.join(a.workdir, 'idm')} for the other), suction threshold "
+          f"{a.suction_threshold}", flush=True)
   if a.episodes is None:
     raise ValueError("--episodes is required with --workdir")
   a.num_steps = 32 if a.num_steps is None else a.num_steps

@@ -3,7 +3,8 @@
   python -m experiments.export_pretrained --workdir runs/gpu --out pretrained/paint_place \
       --commit COMMIT --command "python -m experiments.reproduce ..." --card "NVIDIA H100 80GB HBM3"
 
-Writes the EMA parameters of DIR/{planner,tsr,idm} in bf16 (files of at most
+Writes the EMA parameters of DIR/{planner,tsr,idm} (the IDM of DIR/idm_redrawn when the
+main job's redraw stage fine-tuned one, with its suction threshold) in bf16 (files of at most
 15 MiB), their configs and tokenizers, the environment manifest, PROVENANCE.json
 (commit, command, card, date, per-model steps and sizes) and the run's report as
 results.md. Evaluate them with `python -m experiments.evaluate --pretrained`.
@@ -21,6 +22,7 @@ import sys
 
 from experiments.cli import run_main
 from unipi_jax.eval import export, pretrained
+from unipi_jax.eval import workdir as workdir_lib
 
 
 def main(argv=None):
@@ -59,11 +61,19 @@ def main(argv=None):
       rep = json.load(f)
     e = rep.get("config", {}).get("eval", {})
     provenance["eval"] = {k: e[k] for k in ("num_steps", "tsr_num_steps", "guidance_weight",
-                                            "tsr_guidance_weight", "sampler") if k in e}
+                                            "tsr_guidance_weight", "sampler", "suction_threshold")
+                          if k in e}
     provenance["config_name"] = rep.get("config_name")
     provenance["table"] = rep.get("results", {}).get("table")
+  redrawn = workdir_lib.redrawn_idm(a.workdir)
+  if redrawn:
+    provenance["idm_fine_tune"] = {k: redrawn[k] for k in (
+        "episodes", "t_starts", "from_step", "steps", "suction_threshold") if k in redrawn}
+    provenance.setdefault("eval", {})["suction_threshold"] = redrawn["suction_threshold"]
+    print(f"idm: the fine-tune on redrawn demos, {redrawn['dir']}")
   summary = export.export_workdir(a.workdir, a.out, provenance=provenance,
-                                  results_md=results_md, dtype=a.dtype)
+                                  results_md=results_md, dtype=a.dtype,
+                                  dirs={"idm": redrawn["dir"]} if redrawn else None)
   total = summary["total_bytes"] / 1e6
   for kind in pretrained.MODELS:
     m = summary[kind]

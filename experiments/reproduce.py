@@ -17,6 +17,8 @@ Stages (each resumable; rerunning the command continues where it stopped):
      idm       inverse dynamics on frame pairs 4 steps apart     -> DIR/idm
      (eval_compile, with parallel_train: the evaluation program compiled from
       parameter shapes into the persistent cache while the models train)
+     redraw    (redraw.episodes > 0) fresh demos redrawn by the     -> DIR/redraw, DIR/idm_redrawn
+               trained planner, the IDM fine-tuned on them (the evaluation then reads it)
   3. eval      open-loop UniPi on fresh scenes, seen and novel   -> DIR/eval_unipi
                (multi-task configs, `eval.tasks`: one cell per test task, DIR/eval_unipi/<task>)
   4. report    DIR/report.md (+ report.json), plan/rollout GIFs
@@ -27,6 +29,7 @@ import ctypes
 import dataclasses
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -44,11 +47,11 @@ from jax import monitoring  # noqa: E402
 from experiments import cli
 from experiments.configs import main_job
 from unipi_jax import atomic
-from unipi_jax.data import generate, mixed
+from unipi_jax.data import denoised, generate, mixed
 from unipi_jax.envs import registry, suites
-from unipi_jax.eval import ladder, policies
+from unipi_jax.eval import export, ladder, policies
 from unipi_jax.eval import report as report_lib
-from unipi_jax.eval import workdir as workdir_lib
+from unipi_jax.eval import pretrained, workdir as workdir_lib
 from unipi_jax.training import checkpoint, inputs as inputs_lib
 from unipi_jax.training.loop import check_sizes, train_and_evaluate
 
@@ -167,6 +170,100 @@ def stage_train(c, workdir, kind, deadline=None, overwrite=False):
   return _record(workdir, kind, {"dir": os.path.join(workdir, kind), "steps": steps,
                                  "num_steps": int(config.train.num_steps),
                                  "complete": steps >= int(config.train.num_steps)})
+
+
+REDRAW, IDM_REDRAWN = "redraw", "idm_redrawn"
+
+
+def redraw_on(c):
+  """True when the config fine-tunes the IDM on redrawn demos (`redraw.episodes` > 0)."""
+  return int(c.redraw.episodes) > 0
+
+
+def redraw_config(c, data_dir, init_from, base_step):
+  """The IDM fine-tune's training config: the main job's IDM section on the redrawn dataset,
+  from the exported IDM `init_from` at `base_step`, `redraw.steps` updates more."""
+  config = training_config(c, "idm", data_dir)
+  r = c.redraw
+  config.train.init_from = init_from
+  config.train.num_steps = int(base_step) + int(r.steps)
+  config.train.batch_size = int(r.batch_size)
+  config.train.checkpoint_every = max(1, min(int(config.train.checkpoint_every), int(r.steps)))
+  config.train.sample_every = 0
+  config.optim.warmup_steps = 0
+  config.optim.ema_decay = float(r.ema_decay)
+  config.data.holdout = int(r.holdout)
+  config.idm.num_episodes = 0
+  return config
+
+
+def _trained_steps(c, workdir):
+  """{model: its recorded updates} of the training stages (stages/<model>.json)."""
+  out = {}
+  for kind in train_stages(c):
+    with open(_stage_json(workdir, kind)) as f:
+      out[kind] = int(json.load(f)["steps"])
+  return out
+
+
+def stage_redraw(c, workdir, deadline=None, overwrite=False):
+  """Redraws fresh demos with the trained planner and fine-tunes the trained IDM on them.
+
+  DIR/redraw/demos (oracle demos at seed `redraw.seed`, every plan-stride frame), DIR/redraw/
+  data (them redrawn, `data.denoised`), DIR/redraw/idm_init (the trained IDM exported in
+  float32) and DIR/idm_redrawn (the fine-tune). Resumable; redone from scratch when the
+  planner, TSR or IDM has trained further since (DIR/redraw/source.json). With `deadline`,
+  the fine-tune stops at a checkpoint past it, and the stage does not start the demos or the
+  redraw once less than `redraw.reserve_s` / 2 seconds are left (the result is then
+  incomplete, with 0 steps).
+  """
+  r, root = c.redraw, os.path.join(workdir, REDRAW)
+  demos, data, init = (os.path.join(root, k) for k in ("demos", "data", "idm_init"))
+  out = os.path.join(workdir, IDM_REDRAWN)
+  source = {"models": _trained_steps(c, workdir), "config": json.loads(r.to_json())}
+  source_path = os.path.join(root, "source.json")
+  stale = overwrite
+  if os.path.exists(source_path):
+    with open(source_path) as f:
+      stale = stale or json.load(f) != source
+  if stale and os.path.isdir(root):   # nothing made for other models or settings is kept
+    print(f"[reproduce] redraw: starting afresh in {root} and {out}", flush=True)
+    shutil.rmtree(root)
+  os.makedirs(root, exist_ok=True)
+  atomic.write_json(source_path, source, sort_keys=True)
+  record = {"dir": IDM_REDRAWN, "episodes": int(r.episodes),
+            "suction_threshold": float(c.eval.suction_threshold), "t_starts": list(
+      denoised.check_t_starts(r.t_start.split(","))), "from_step": source["models"]["idm"],
+            "num_steps": source["models"]["idm"] + int(r.steps)}
+  ready = not stale and os.path.exists(os.path.join(data, "manifest.json"))
+  if not ready and deadline is not None and deadline - time.time() < float(r.reserve_s) / 2:
+    print(f"[reproduce] redraw: {deadline - time.time():.0f} s left before the deadline, less "
+          f"than redraw.reserve_s / 2 = {float(r.reserve_s) / 2:.0f}; not started", flush=True)
+    return _record(workdir, REDRAW, dict(record, steps=0, complete=False))
+  env = generate.make_env(c.env, c.data.split, c.resolution, **env_config(c))
+  generate.write_episodes(env, c.env, c.data.split, int(r.episodes), demos, int(r.seed),
+                          batch_size=int(c.data.batch), episodes_per_shard=int(r.episodes_per_shard),
+                          progress=False, compress=False, frame_stride=main_job.FRAME_STRIDE)
+  from experiments import denoise_demos   # its planner loading; imported here, not at start-up
+  options, _ = eval_setup(c)
+  denoise_demos.redraw_demos(workdir, demos, data, coarse_sampling=options.coarse_sampling,
+                             tsr_sampling=options.tsr_sampling, t_starts=record["t_starts"],
+                             batch=int(r.batch), seed=int(r.seed),
+                             episodes_per_shard=int(r.episodes_per_shard), progress=False)
+  if not pretrained.is_exported(init):
+    export.export_model(os.path.join(workdir, workdir_lib.IDM), init, dtype="float32")
+  config = redraw_config(c, data, init, record["from_step"])
+  state = train_and_evaluate(config, out, overwrite=stale, deadline=deadline)
+  steps = int(state.step)
+  return _record(workdir, REDRAW, dict(record, steps=steps,
+                                       complete=steps >= record["num_steps"]))
+
+
+def eval_dirs(c, workdir):
+  """The model folders the evaluation reads in place of DIR/<model>: the IDM fine-tuned on
+  redrawn demos once the redraw stage has trained it, else none ({})."""
+  done = workdir_lib.redrawn_idm(workdir) if redraw_on(c) else None
+  return {workdir_lib.IDM: done["dir"]} if done else {}
 
 
 def die_with_parent():
@@ -321,12 +418,17 @@ def stage_eval(c, workdir):
       saved.append(seconds)
   monitoring.register_event_duration_secs_listener(listen)
   options, args = eval_setup(c)
+  dirs = eval_dirs(c, workdir)
+  if dirs:
+    print(f"[reproduce] eval: the IDM of {dirs[workdir_lib.IDM]} (fine-tuned on redrawn demos)",
+          flush=True)
   try:
     if eval_tasks(c):
       results = policies.evaluate_tasks(workdir, options, tasks=eval_tasks(c),
                                         max_videos=c.eval.videos, **args)
     else:
-      results = policies.evaluate_workdir(workdir, options, max_videos=c.eval.videos, **args)
+      results = policies.evaluate_workdir(workdir, options, max_videos=c.eval.videos, dirs=dirs,
+                                          **args)
   finally:
     monitoring.unregister_event_duration_listener(listen)
   results["compile_s_saved_by_cache"] = float(sum(saved))
@@ -337,13 +439,14 @@ def stage_eval(c, workdir):
     closed_options, closed_args = closed_setup
     closed = policies.evaluate_workdir(workdir, closed_options, max_videos=c.eval.videos,
                                        out_dir=os.path.join(workdir, "eval_unipi_closed"),
-                                       **closed_args)
+                                       dirs=dirs, **closed_args)
     results["closed_loop"] = {k: closed[k] for k in ("table", "settings", "markdown_table")}
   if c.eval.ladder:
     ladder.run_ladder(workdir, c.eval.ladder, episodes=c.eval.ladder_episodes,
                       batch_size=c.eval.ladder_batch, seed=c.eval.seed,
-                      planner_episodes=c.eval.ladder_planner_episodes,
-                      coarse_sampling=options.coarse_sampling, tsr_sampling=options.tsr_sampling)
+                      planner_episodes=c.eval.ladder_planner_episodes, dirs=dirs or None,
+                      coarse_sampling=options.coarse_sampling, tsr_sampling=options.tsr_sampling,
+                      execution=options.execution)
   return results
 
 
@@ -387,6 +490,8 @@ def write_report(workdir, c, name, stages, seconds, results):
               **{f"{k} updates": (f"{stages[k]['steps']} of {stages[k]['num_steps']} (time budget)"
                                   if not stages[k].get("complete", True) else stages[k]["steps"])
                  for k in train_stages(c)},
+              **({"idm fine-tuned on redrawn demos": _redraw_line(stages[REDRAW])}
+                 if REDRAW in stages else {}),
               **results["settings"]}
   timing = "Stage wall times (s): " + ", ".join(f"{k} {v:.0f}" for k, v in seconds.items())
   timing += (f"; the evaluation loaded {results['compile_s_saved_by_cache']:.0f} s of compilation "
@@ -414,6 +519,41 @@ def write_report(workdir, c, name, stages, seconds, results):
   return os.path.join(workdir, REPORT_MD)
 
 
+def _redraw_line(r):
+  used = r["steps"] > r["from_step"]
+  line = (f"{r['episodes']} fresh demos redrawn from levels {r['t_starts']}, updates "
+          f"{r['from_step']} to {r['steps']}")
+  if not r.get("complete", True):
+    line += f" of {r['num_steps']} (time budget)"
+  return line + ("" if used else "; not trained, the evaluation read the IDM of idm/")
+
+
+def check_redraw(c):
+  """ValueError naming a bad `redraw` setting, before any stage."""
+  r = c.redraw
+  if not redraw_on(c):
+    return
+  if multitask(c):
+    raise ValueError(f"redraw.episodes={r.episodes} with a multi-task main job (env={c.env!r}); "
+                     "the redraw stage is single-task: expected redraw.episodes=0")
+  if not c.eval.use_tsr:
+    raise ValueError(f"redraw.episodes={r.episodes} with eval.use_tsr=False: the redrawn demos "
+                     "are the temporal SR's frames; expected redraw.episodes=0")
+  denoised.check_t_starts(r.t_start.split(","))
+  for key in ("episodes", "batch", "episodes_per_shard", "steps", "batch_size"):
+    if not isinstance(r[key], int) or isinstance(r[key], bool) or r[key] < 1:
+      raise ValueError(f"redraw.{key}={r[key]!r}; expected an int >= 1")
+  if not 0 <= r.holdout < r.episodes:
+    raise ValueError(f"redraw.holdout={r.holdout!r}; expected 0 <= holdout < redraw.episodes="
+                     f"{r.episodes}")
+  if int(r.seed) == int(c.data.seed):
+    raise ValueError(f"redraw.seed={r.seed} is data.seed: the redrawn demos would be scenes the "
+                     "planner trained on; expected another seed")
+  if not 0.0 <= float(r.ema_decay) < 1.0 or float(r.reserve_s) < 0:
+    raise ValueError(f"redraw.ema_decay={r.ema_decay!r}, redraw.reserve_s={r.reserve_s!r}; "
+                     "expected 0 <= ema_decay < 1 and reserve_s >= 0")
+
+
 def check_config(c):
   """ValueError naming a bad setting of the main job, its environment or its training configs,
   before any stage."""
@@ -426,6 +566,7 @@ def check_config(c):
     registry.make_config(c.env, **env_config(c))
   if c.eval.ladder:
     ladder.check_rungs(c.eval.ladder)   # an unknown rung fails before any stage runs
+  check_redraw(c)
   for kind in train_stages(c):
     try:
       check_sizes(training_config(c, kind, ""))
@@ -497,10 +638,14 @@ def run(workdir, name="quick", overrides=(), time_budget=0.0, evaluate_paused=Fa
           f"(delete {REPORT_JSON} to evaluate and report again)", flush=True)
     return done
   os.makedirs(workdir, exist_ok=True)
-  deadline = t_start + time_budget - c.eval_reserve_s if time_budget > 0 else None
+  # with the redraw stage and --evaluate_paused, training also leaves the redraw its reserve
+  redraw_deadline = t_start + time_budget - c.eval_reserve_s if time_budget > 0 else None
+  deadline = (redraw_deadline - (c.redraw.reserve_s if redraw_on(c) and evaluate_paused else 0)
+              if time_budget > 0 else None)
   stages, seconds, t_all = {}, {}, time.perf_counter()
   trained = train_stages(c)
-  plan = ["data"] + (["train"] if c.parallel_train else list(trained)) + ["eval"]
+  plan = (["data"] + (["train"] if c.parallel_train else list(trained))
+          + ([REDRAW] if redraw_on(c) else []) + ["eval"])
   for stage in plan:
     t0 = time.perf_counter()
     print(f"[reproduce] {stage} ...", flush=True)
@@ -513,6 +658,11 @@ def run(workdir, name="quick", overrides=(), time_budget=0.0, evaluate_paused=Fa
       stages[stage] = stage_data(c, workdir, overwrite)
     elif stage == "eval":
       results = stage_eval(c, workdir)
+    elif stage == REDRAW and c.parallel_train:   # a child: this process stays off the device
+      stages.update(run_stage_processes(workdir, name, overrides, [REDRAW],
+                                        deadline=redraw_deadline, overwrite=overwrite))
+    elif stage == REDRAW:
+      stages[stage] = stage_redraw(c, workdir, redraw_deadline, overwrite)
     elif stage == "train":
       # the evaluation compiles beside the training when eval.precompile is on
       extra = ("eval_compile",) if c.eval.precompile else ()
@@ -527,6 +677,11 @@ def run(workdir, name="quick", overrides=(), time_budget=0.0, evaluate_paused=Fa
       steps = ", ".join(f"{k} {stages[k]['steps']}/{stages[k]['num_steps']}" for k in paused)
       print(f"[reproduce] time budget reached: training paused at {steps}; rerun the same "
             "command to continue", flush=True)
+      return None
+    if stage == REDRAW and not stages[REDRAW]["complete"] and not evaluate_paused:
+      print(f"[reproduce] time budget reached: the redraw stage paused at "
+            f"{stages[REDRAW]['steps']}/{stages[REDRAW]['num_steps']}; rerun the same command "
+            "to continue", flush=True)
       return None
   seconds["total"] = time.perf_counter() - t_all
   path = write_report(workdir, c, name, stages, seconds, results)
@@ -546,7 +701,8 @@ def parse_args(argv):
   p.add_argument("--config", default="quick",
                  help=f"one of {sorted(main_job.CONFIGS)} (experiments/configs/main_job.py), "
                       "or path/to/config.py[:arg]")
-  p.add_argument("--stage", default=None, choices=("data",) + TRAIN_STAGES + ("eval_compile",),
+  p.add_argument("--stage", default=None,
+                 choices=("data",) + TRAIN_STAGES + (REDRAW, "eval_compile"),
                  help="run only this stage (training stages need DIR/data; eval_compile waits for "
                       "the training runs to start) and exit")
   p.add_argument("--time_budget", type=float, default=0.0, metavar="SECONDS",
@@ -580,6 +736,8 @@ def main(argv=None):
       return stage_data(c, a.workdir, a.overwrite)
     if a.stage == "eval_compile":
       return stage_eval_compile(c, a.workdir)
+    if a.stage == REDRAW:
+      return stage_redraw(c, a.workdir, a.deadline, a.overwrite)
     return stage_train(c, a.workdir, a.stage, a.deadline, a.overwrite)
   return run(a.workdir, a.config, overrides, a.time_budget, a.evaluate_paused, a.overwrite)
 

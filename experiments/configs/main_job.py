@@ -69,6 +69,31 @@ def _common(variant):
   c.idm.idm.frame_gap = FRAME_STRIDE
   c.idm.idm.action_offset = FRAME_STRIDE - 1
   c.eval = common.eval_config()
+  c.redraw = redraw_config()
+  return c
+
+
+def redraw_config():
+  """The redraw stage (off while `episodes` is 0): after training, `episodes` fresh demos
+  (seed `seed`, which must differ from data.seed: the planner has not seen these scenes) are
+  redrawn by the trained planner from the noise levels `t_start` (0 keeps a demo as rendered),
+  with the evaluation's sampling, and the trained IDM is fine-tuned on them for `steps`
+  updates of batch `batch_size` (lr idm.optim.lr, EMA `ema_decay`, the last `holdout` demos
+  held out) into DIR/idm_redrawn, which the evaluation then uses. The IDM trained on rendered
+  frames misreads the planner's blurred release (BUILD.md section 5, "The IDM on the
+  planner's frames"). With --time_budget, training stops `reserve_s` seconds earlier to leave
+  this stage its time."""
+  return ml_collections.ConfigDict(dict(
+      episodes=0, seed=11, t_start="0,0.3,0.5,0.7", batch=16, episodes_per_shard=1024,
+      steps=300, batch_size=16, ema_decay=0.98, holdout=0, reserve_s=0.0))
+
+
+def _redraw_gpu(c):
+  """The redraw stage at the GPU's sizes (gpu_long, gpu_more): 4096 demos, 2000 updates of
+  batch 256, suction read at 0.98 (the shipped IDM's threshold)."""
+  c.redraw.update(episodes=4096, batch=256, steps=2000, batch_size=256, ema_decay=0.995,
+                  holdout=256, reserve_s=240.0)
+  c.eval.suction_threshold = 0.98
   return c
 
 
@@ -136,7 +161,7 @@ def gpu_long_config():
   c.eval.closed_replan_every = 5
   c.eval.closed_episodes = 200
   c.eval.ladder = "replay,idm"
-  return c
+  return _redraw_gpu(c)
 
 
 def _cliport(c):
@@ -197,7 +222,7 @@ def gpu_more_config():
   c.eval.closed_replan_every = 5
   c.eval.closed_episodes = 200
   c.eval_reserve_s = 200.0
-  return c
+  return _redraw_gpu(c)
 
 
 CONFIGS = {"quick": quick_config, "gpu": gpu_config, "gpu_long": gpu_long_config,

@@ -40,8 +40,10 @@ def export_model(src: str, dst: str, *, dtype: str = "bfloat16", frame_shape=Non
 
 def export_workdir(workdir: str, out: str, *, provenance: dict, results_md: Optional[str] = None,
                    dtype: str = "bfloat16", frame_shape=None,
-                   max_file_bytes: int = pretrained.MAX_FILE_BYTES) -> dict:
-  """Exports the EMA parameters of `workdir`/{planner,tsr,idm} and its data manifest to `out`.
+                   max_file_bytes: int = pretrained.MAX_FILE_BYTES,
+                   dirs: Optional[dict] = None) -> dict:
+  """Exports the EMA parameters of `workdir`/{planner,tsr,idm} (or the runs `dirs` names in
+  their place, e.g. {"idm": the redraw stage's fine-tune}) and its data manifest to `out`.
 
   Returns {model: {"step", "params", "bytes"}} plus the total bytes written.
   """
@@ -56,7 +58,8 @@ def export_workdir(workdir: str, out: str, *, provenance: dict, results_md: Opti
                      "episodes": manifest.get("episodes"),
                      "success_rate": manifest.get("success_rate")}, sort_keys=True)
   for kind in pretrained.MODELS:
-    summary[kind] = export_model(os.path.join(workdir, kind), os.path.join(out, kind),
+    src = (dirs or {}).get(kind) or os.path.join(workdir, kind)
+    summary[kind] = export_model(src, os.path.join(out, kind),
                                  dtype=dtype, frame_shape=frame_shape,
                                  max_file_bytes=max_file_bytes)
     total += summary[kind]["bytes"]

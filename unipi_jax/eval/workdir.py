@@ -24,6 +24,23 @@ def paths(workdir: str, dirs: Optional[dict] = None) -> dict:
   return out
 
 
+REDRAW_RECORD = os.path.join("stages", "redraw.json")   # the main job's redraw stage
+
+
+def redrawn_idm(workdir: str) -> Optional[dict]:
+  """The IDM that the main job's redraw stage fine-tuned on redrawn demos, as its record
+  (DIR/stages/redraw.json: "suction_threshold", "from_step", "steps", ..., and "dir", the
+  run's folder under `workdir`), or None when `workdir` has none or it has not trained yet.
+  The evaluation and the export of a workdir read it in place of DIR/idm."""
+  path = os.path.join(workdir, REDRAW_RECORD)
+  if not os.path.exists(path):
+    return None
+  record = store.read_json(path)
+  if record.get("steps", 0) <= record.get("from_step", 0):
+    return None
+  return dict(record, dir=os.path.join(workdir, record["dir"]))
+
+
 def _env_config(cfg):
   return {k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()}
 

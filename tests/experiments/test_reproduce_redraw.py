@@ -1,0 +1,116 @@
+"""The main job's redraw stage: fresh demos redrawn by the trained planner, the IDM fine-tuned
+on them, and the evaluation, the evaluation CLI and the export reading that IDM."""
+import json
+import os
+
+import numpy as np
+import pytest
+
+from experiments import evaluate, export_pretrained, reproduce
+from experiments.configs import main_job
+from unipi_jax.data import store
+from unipi_jax.eval import load_trained, pretrained
+from unipi_jax.eval import workdir as workdir_lib
+
+from tests.experiments.test_reproduce import TINY
+
+# 32 demos: their instructions hold every word of the 4 redrawn ones (seed 11), which the
+# planner's tokenizer must read
+DATA = ["--config.data.episodes=32", "--config.data.batch=8"]
+REDRAW = DATA + ["--config." + s for s in (
+    "redraw.episodes=4", "redraw.batch=2", "redraw.episodes_per_shard=4", "redraw.t_start=0,0.5",
+    "redraw.steps=2", "redraw.batch_size=8", "redraw.holdout=1", "eval.suction_threshold=0.9")]
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+  wd = str(tmp_path_factory.mktemp("redraw"))
+  assert reproduce.run(wd, "quick", TINY + REDRAW) == os.path.join(wd, reproduce.REPORT_MD)
+  return wd
+
+
+@pytest.mark.slow
+def test_redraw_stage_fine_tunes_the_idm_the_evaluation_reads(workdir):
+  rep = json.load(open(os.path.join(workdir, reproduce.REPORT_JSON)))
+  r = rep["stages"]["redraw"]
+  # the IDM trained 2 updates on rendered demos, then 2 more on the redrawn ones
+  assert rep["stages"]["idm"]["steps"] == 2
+  assert (r["from_step"], r["steps"], r["num_steps"], r["complete"]) == (2, 4, 4, True)
+  assert r["suction_threshold"] == 0.9 and r["t_starts"] == [0.0, 0.5]
+  assert load_trained(os.path.join(workdir, "idm_redrawn"), frame_shape=(24, 32, 3)).step == 4
+  # the redrawn dataset: fresh scenes (seed 11, not data.seed 0), levels in turn, plan stride
+  m = store.load_manifest(os.path.join(workdir, "redraw", "data"))
+  assert m["episodes"] == 4 and m["config"]["frame_stride"] == main_job.FRAME_STRIDE
+  assert m["config"]["denoised"]["planner_step"] == 2
+  demos = store.load_manifest(os.path.join(workdir, "redraw", "demos"))
+  assert demos["config"]["seed"] == 11 and demos["config"]["frame_stride"] == main_job.FRAME_STRIDE
+  ds = store.read_json(os.path.join(workdir, "redraw", "source.json"))
+  assert ds["models"] == {"planner": 2, "tsr": 2, "idm": 2}
+  settings = rep["results"]["settings"]
+  assert settings["train_steps"]["idm"] == 4            # the evaluation read the fine-tune
+  assert "0.9" in settings["execution"]
+  md = open(os.path.join(workdir, reproduce.REPORT_MD)).read()
+  assert "idm fine-tuned on redrawn demos" in md and "updates 2 to 4" in md
+
+
+@pytest.mark.slow
+def test_evaluate_and_export_read_the_fine_tuned_idm(workdir, tmp_path, capsys):
+  out = str(tmp_path / "eval")
+  results = evaluate.main(["--workdir", workdir, "--episodes", "2", "--batch", "2",
+                           "--num_steps", "2", "--tsr_num_steps", "2", "--splits", "seen",
+                           "--videos", "0", "--out", out])
+  assert results["settings"]["train_steps"]["idm"] == 4
+  assert "0.9" in results["settings"]["execution"]
+  assert "fine-tuned on redrawn demos" in capsys.readouterr().out
+  # --idm_dir names the other IDM; then the threshold is the default again
+  other = evaluate.main(["--workdir", workdir, "--episodes", "2", "--batch", "2",
+                         "--num_steps", "2", "--tsr_num_steps", "2", "--splits", "seen",
+                         "--videos", "0", "--out", out + "_base",
+                         "--idm_dir", os.path.join(workdir, "idm")])
+  assert other["settings"]["train_steps"]["idm"] == 2 and "0.5" in other["settings"]["execution"]
+  shipped = str(tmp_path / "pretrained")
+  summary = export_pretrained.main(["--workdir", workdir, "--out", shipped])
+  assert summary["idm"]["step"] == 4 and summary["planner"]["step"] == 2
+  prov = json.load(open(os.path.join(shipped, pretrained.PROVENANCE_FILE)))
+  assert prov["eval"]["suction_threshold"] == 0.9
+  assert prov["idm_fine_tune"]["from_step"] == 2 and prov["idm_fine_tune"]["episodes"] == 4
+  assert pretrained.shipped_eval(shipped)["suction_threshold"] == 0.9
+
+
+@pytest.mark.slow
+def test_redraw_stage_starts_afresh_when_its_settings_change(workdir):
+  # the module's last test on its workdir (pytest --dist loadfile keeps a module's order)
+  more = [o for o in REDRAW if "redraw.steps" not in o] + ["--config.redraw.steps=3"]
+  reproduce.run(workdir, "quick", TINY + more)
+  r = json.load(open(os.path.join(workdir, "stages", "redraw.json")))
+  assert (r["from_step"], r["steps"]) == (2, 5)   # from the IDM of idm/, not from step 4
+  data = os.path.join(workdir, "redraw", "data")
+  levels = np.concatenate([np.load(os.path.join(data, e["file"]))["t_start"]
+                           for e in store.load_manifest(data)["shards"]])
+  np.testing.assert_array_equal(levels, [0.0, 0.5, 0.0, 0.5])
+  rep = json.load(open(os.path.join(workdir, reproduce.REPORT_JSON)))
+  assert rep["results"]["settings"]["train_steps"]["idm"] == 5
+
+
+@pytest.mark.parametrize("override, match", [
+    ("redraw.seed=0", "redraw.seed=0 is data.seed"),
+    ("redraw.holdout=4", "redraw.holdout=4"),
+    ("redraw.steps=0", "redraw.steps=0"),
+    ("redraw.t_start=0", "at least one of them above 0"),
+    ("eval.use_tsr=false", "eval.use_tsr=False"),
+])
+def test_bad_redraw_settings_fail_before_any_stage(tmp_path, override, match):
+  wd = str(tmp_path / "w")
+  with pytest.raises(ValueError, match=match):
+    reproduce.run(wd, "quick", TINY + REDRAW + ["--config." + override])
+  assert not os.path.exists(wd)
+
+
+def test_gpu_configs_redraw_and_the_10_minute_one_does_not():
+  assert reproduce.load_config("gpu").redraw.episodes == 0
+  for name in ("gpu_long", "gpu_more"):
+    c = reproduce.load_config(name)
+    reproduce.check_redraw(c)
+    assert c.redraw.episodes == 4096 and c.eval.suction_threshold == 0.98
+  with pytest.raises(ValueError, match="multi-task"):
+    reproduce.check_redraw(reproduce.load_config("cliport_quick", ["--config.redraw.episodes=4"]))
