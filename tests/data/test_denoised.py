@@ -54,8 +54,8 @@ def _write(src, out, t_starts, calls=None, **kw):
   return denoised.write_denoised(
       src, out, models=MODELS, params={"coarse": {}, "tsr": {}}, text_fn=text_fn,
       coarse_sampling=P.SampleConfig(0.0, "ddim", 4), tsr_sampling=P.SampleConfig(0.0, "ddim", 4),
-      t_starts=t_starts, episodes=kw.pop("episodes", E), batch_size=4, episodes_per_shard=4,
-      progress=False, **kw)
+      t_starts=t_starts, episodes=kw.pop("episodes", E), batch_size=4,
+      episodes_per_shard=kw.pop("episodes_per_shard", 4), progress=False, **kw)
 
 
 @pytest.fixture(scope="module")
@@ -66,6 +66,21 @@ def redrawn(tmp_path_factory):
   calls = []
   manifest = _write(src, out, (0.002, 0.7), calls, provenance={"planner": "stand-in"})
   return arrays, src, out, manifest, calls
+
+
+def test_output_shards_need_not_line_up_with_the_source_shards(redrawn, tmp_path):
+  # source shards of 4 episodes, output shards of 3: each output shard reads its episodes
+  # from one or two source shards
+  arrays, src, _, _, _ = redrawn
+  m = _write(src, str(tmp_path / "out3"), (0.0, 0.7), episodes_per_shard=3)
+  assert [e["episodes"] for e in m["shards"]] == [3, 3]
+  got = DemoDataset.open(str(tmp_path / "out3")).load()
+  np.testing.assert_array_equal(got["source_episode"], np.arange(E))
+  np.testing.assert_array_equal(got["actions"], arrays["actions"])
+  np.testing.assert_array_equal(got["instruction"], arrays["instruction"])
+  kept = got["t_start"] == 0.0                          # level 0: the source's frames
+  np.testing.assert_array_equal(got["frames"][kept][:, 1:],
+                                arrays["frames"][kept][:, STRIDE::STRIDE][:, :TF])
 
 
 def test_frames_are_the_plan_stride_redrawn_and_labels_are_kept(redrawn):

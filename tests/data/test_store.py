@@ -54,6 +54,20 @@ def test_round_trip(tmp_path):
                                           "shard-00002.npz", "split.json"]
 
 
+def test_a_range_of_episodes_reads_only_its_shards(tmp_path):
+  _write(tmp_path)                                      # shards of 3, 3 and 1 episodes
+  ds = dataset.DemoDataset.open(str(tmp_path))
+  part = ds.episodes_range(2, 7, ["seed", "frames"])    # across all three shards
+  np.testing.assert_array_equal(part["seed"], [2, 100, 101, 102, 200])
+  assert part["frames"].shape == (5, T + 1, H, W, 3) and part["frames"][1, 0, 0, 0, 0] == 100
+  np.testing.assert_array_equal(ds.episodes_range(3, 5, ["seed"])["seed"], [100, 101])
+  os.remove(os.path.join(tmp_path, "shard-00000.npz"))  # a range in the other shards reads none
+  np.testing.assert_array_equal(ds.episodes_range(3, 7, ["seed"])["seed"], [100, 101, 102, 200])
+  for start, stop in ((0, 0), (-1, 2), (5, 8)):
+    with pytest.raises(ValueError, match=r"expected 0 <= start < stop <= 7"):
+      ds.episodes_range(start, stop)
+
+
 def test_corrupt_and_missing_shards_are_detected(tmp_path):
   _write(tmp_path)
   path = tmp_path / "shard-00001.npz"

@@ -75,6 +75,21 @@ class DemoDataset:
     out = {k: np.concatenate([p[k] for p in parts]) for k in keys}
     return subsample_time(out, frame_stride)
 
+  def episodes_range(self, start, stop, keys=None):
+    """Episodes [start, stop) as one dict of numpy arrays, reading only the shards that hold
+    them (so a long dataset is read a piece at a time)."""
+    if not 0 <= start < stop <= self.episodes:
+      raise ValueError(f"episodes [{start}, {stop}); expected 0 <= start < stop <= "
+                       f"{self.episodes}, the episodes of {self.directory}")
+    keys = self._check_keys(keys or sorted(self.specs))
+    per = int(self.manifest["episodes_per_shard"])
+    parts = []
+    for i in range(start // per, (stop - 1) // per + 1):
+      lo = i * per
+      arrays = self.shard(i, keys)
+      parts.append({k: v[max(start - lo, 0):stop - lo] for k, v in arrays.items()})
+    return {k: np.concatenate([p[k] for p in parts]) for k in keys}
+
   def __iter__(self):
     """Yields one episode at a time as a dict of numpy arrays."""
     for i in range(self.manifest["num_shards"]):

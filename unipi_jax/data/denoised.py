@@ -115,21 +115,21 @@ def write_denoised(source_dir: str, out_dir: str, *, models, params, text_fn: Ca
   stored = int((src.manifest.get("config") or {}).get("frame_stride", 1))
   stride, horizon = models.frame_stride, models.horizon
   keys = [k for k in sorted(src.specs) if k not in PER_FRAME or k == "frames"]
-  data = {k: v[:episodes] for k, v in src.load(keys).items()}
-  view = plan_view(data, stored, stride, horizon)
-  instructions = [str(s) for s in data["instruction"]]
+  plan_view(src.episodes_range(0, 1, keys), stored, stride, horizon)   # a bad layout fails first
   fns = {}
 
-  def redraw(t, idx):
+  def redraw(t, view, instructions, local, first):
+    """The planner's frames of the episodes `local` (indices into `view`), the first of them
+    episode `first` of the source (its index seeds the noise)."""
     if t not in fns:
       fns[t] = make_redraw_fn(
           models, dataclasses.replace(coarse_sampling,
                                       num_steps=steps_for(t, coarse_sampling.num_steps)),
           dataclasses.replace(tsr_sampling, num_steps=steps_for(t, tsr_sampling.num_steps)), t)
-    n = len(idx)
-    pad = np.concatenate([idx, np.full(batch_size - n, idx[-1])])
+    n = len(local)
+    pad = np.concatenate([local, np.full(batch_size - n, local[-1])])
     text, tsr_text = text_fn([instructions[i] for i in pad])
-    rng = jax.random.fold_in(jax.random.key(seed), int(idx[0]))
+    rng = jax.random.fold_in(jax.random.key(seed), int(first))
     out = fns[t](params, jnp.asarray(view["first_frame"][pad]), jnp.asarray(view["video"][pad]),
                  text, tsr_text, rng)
     return np.asarray(out)[:n]
@@ -137,19 +137,22 @@ def write_denoised(source_dir: str, out_dir: str, *, models, params, text_fn: Ca
   def make_shard(index, n):
     lo = index * episodes_per_shard
     ids = np.arange(lo, lo + n)
+    data = src.episodes_range(lo, lo + n, keys)   # only this shard's source episodes
+    view = plan_view(data, stored, stride, horizon)
+    instructions = [str(s) for s in data["instruction"]]
     levels = np.array([t_starts[i % len(t_starts)] for i in ids], np.float32)
-    video = np.empty_like(view["video"][ids])
+    video = np.empty_like(view["video"])
     for t in t_starts:
       sel = np.flatnonzero(levels == np.float32(t))
       if t == 0.0:                 # kept as rendered, at the plan's stride
-        video[sel] = view["video"][ids[sel]]
+        video[sel] = view["video"][sel]
         continue
       for s in range(0, len(sel), batch_size):
         part = sel[s:s + batch_size]
-        video[part] = redraw(t, ids[part])
-    frames = np.concatenate([view["first_frame"][ids][:, None], video], axis=1)
-    out = {k: v[ids] for k, v in data.items() if k not in ("frames", "actions")}
-    out.update(frames=frames, actions=view["actions"][ids].astype(np.float32),
+        video[part] = redraw(t, view, instructions, part, ids[part[0]])
+    frames = np.concatenate([view["first_frame"][:, None], video], axis=1)
+    out = {k: v for k, v in data.items() if k not in ("frames", "actions")}
+    out.update(frames=frames, actions=view["actions"].astype(np.float32),
                t_start=levels, source_episode=ids.astype(np.int64))
     return out
 
