@@ -12,7 +12,6 @@ those scenes, before (left) vs now (right), upscaled with nearest neighbour.
 import argparse
 import ast
 import io
-import json
 
 import numpy as np
 

@@ -33,14 +33,12 @@ Writes WORKDIR/table<N>.md and .json (our rows with +- s.e. beside the paper's) 
 WORKDIR/table<N>.png (one group of bars per row, one bar per cell).
 """
 import argparse
-import copy
 import json
 import os
 import sys
 import time
 
 from experiments import cli, reproduce
-from experiments.configs import baselines as baseline_configs
 from unipi_jax import atomic
 from unipi_jax.envs import suites
 from unipi_jax.eval import charts, policies

@@ -12,7 +12,6 @@ import pytest
 from unipi_jax.envs import registry, robot
 from unipi_jax.data.generate import make_success_fn
 from unipi_jax.envs.tasks.cliport import colours as C
-from unipi_jax.envs.tasks.stack_block_pyramid import language as L
 
 SEEN, UNSEEN = "stack-block-pyramid-seq-seen-colors", "stack-block-pyramid-seq-unseen-colors"
 RED, BLUE, GREEN, ORANGE = (C.NAMES.index(n) for n in ("red", "blue", "green", "orange"))

@@ -1,5 +1,4 @@
 """Exported weights: bf16 round trip, file size cap, checksums, and clear errors naming the file."""
-import json
 import os
 
 import jax

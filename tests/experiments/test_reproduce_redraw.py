@@ -10,7 +10,6 @@ from experiments import evaluate, export_pretrained, reproduce
 from experiments.configs import main_job
 from unipi_jax.data import store
 from unipi_jax.eval import load_trained, pretrained
-from unipi_jax.eval import workdir as workdir_lib
 
 from tests.experiments.test_reproduce import TINY
 

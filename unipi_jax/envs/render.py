@@ -460,7 +460,6 @@ def render(renderer, geom_xpos, geom_xmat, geom_rgba, cam_pos=None, cam_mat=None
     RenderOutput(rgb uint8[H, W, 3], depth float32[H, W], seg int32[H, W]).
   """
   r = renderer
-  g = r.ngeom
   geom_xpos, geom_xmat, geom_rgba = _check_inputs(r, geom_xpos, geom_xmat, geom_rgba)
   moving = cam_pos is not None or cam_mat is not None
   cam_pos = jnp.asarray(r.cam_pos if cam_pos is None else cam_pos, jnp.float32).reshape(3)

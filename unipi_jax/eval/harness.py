@@ -23,7 +23,6 @@ from concurrent import futures
 from typing import Callable, Optional
 
 import jax
-import numpy as np
 
 from unipi_jax import atomic
 from unipi_jax.eval import metrics, report, rollout as rollout_lib
