@@ -149,7 +149,8 @@ def gpu_long_config():
   """The gpu run continued: same workdir, models and data, more updates.
 
   In one more command of 10 minutes, `--time_budget 540 --evaluate_paused`
-  stops training in time to evaluate open and closed loop and to run the
+  stops training in time to redraw demos and fine-tune the IDM on them (the
+  redraw stage), then to evaluate open and closed loop and to run the
   diagnostic ladder (the report gives the updates each model reached). Without
   --evaluate_paused, commands resume until the budgets below are reached.
   """
@@ -203,7 +204,9 @@ def gpu_more_config():
   A machine's workdir does not outlive it; the exported EMA parameters do. Each
   model starts from its shipped parameters at their step (`train.init_from`,
   fresh optimizer moments) and trains to the budgets below on freshly generated
-  demos of the same seed; `--time_budget` stops it in time to evaluate.
+  demos of the same seed; `--time_budget` stops it in time to evaluate. After training,
+  the redraw stage fine-tunes the IDM on fresh demos redrawn by the new planner
+  (`--config.redraw.episodes=0` leaves the shipped IDM as it is).
   """
   c = gpu_config()
   for kind in ("planner", "tsr", "idm"):
