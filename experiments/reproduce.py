@@ -226,9 +226,11 @@ def stage_redraw(c, workdir, deadline=None, overwrite=False):
   if os.path.exists(source_path):
     with open(source_path) as f:
       stale = stale or json.load(f) != source
-  if stale and os.path.isdir(root):   # nothing made for other models or settings is kept
+  if stale:   # nothing made for other models or settings is kept
     print(f"[reproduce] redraw: starting afresh in {root} and {out}", flush=True)
-    shutil.rmtree(root)
+    for folder in (root, out):
+      if os.path.isdir(folder):
+        shutil.rmtree(folder)
   os.makedirs(root, exist_ok=True)
   atomic.write_json(source_path, source, sort_keys=True)
   record = {"dir": IDM_REDRAWN, "episodes": int(r.episodes),
@@ -253,7 +255,7 @@ def stage_redraw(c, workdir, deadline=None, overwrite=False):
   if not pretrained.is_exported(init):
     export.export_model(os.path.join(workdir, workdir_lib.IDM), init, dtype="float32")
   config = redraw_config(c, data, init, record["from_step"])
-  state = train_and_evaluate(config, out, overwrite=stale, deadline=deadline)
+  state = train_and_evaluate(config, out, deadline=deadline)
   steps = int(state.step)
   return _record(workdir, REDRAW, dict(record, steps=steps,
                                        complete=steps >= record["num_steps"]))

@@ -2,6 +2,7 @@
 on them, and the evaluation, the evaluation CLI and the export reading that IDM."""
 import json
 import os
+import time
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ from experiments import evaluate, export_pretrained, reproduce
 from experiments.configs import main_job
 from unipi_jax.data import store
 from unipi_jax.eval import load_trained, pretrained
+from unipi_jax.eval import workdir as workdir_lib
 
 from tests.experiments.test_reproduce import TINY
 
@@ -21,10 +23,14 @@ REDRAW = DATA + ["--config." + s for s in (
     "redraw.steps=2", "redraw.batch_size=8", "redraw.holdout=1", "eval.suction_threshold=0.9")]
 
 
+# the stages run one after another in this process (test_reproduce runs them in processes)
+SERIAL = ["--config.parallel_train=false"]
+
+
 @pytest.fixture(scope="module")
 def workdir(tmp_path_factory):
   wd = str(tmp_path_factory.mktemp("redraw"))
-  assert reproduce.run(wd, "quick", TINY + REDRAW) == os.path.join(wd, reproduce.REPORT_MD)
+  assert reproduce.run(wd, "quick", TINY + REDRAW + SERIAL) == os.path.join(wd, reproduce.REPORT_MD)
   return wd
 
 
@@ -62,11 +68,14 @@ def test_evaluate_and_export_read_the_fine_tuned_idm(workdir, tmp_path, capsys):
   assert "0.9" in results["settings"]["execution"]
   assert "fine-tuned on redrawn demos" in capsys.readouterr().out
   # --idm_dir names the other IDM; then the threshold is the default again
-  other = evaluate.main(["--workdir", workdir, "--episodes", "2", "--batch", "2",
-                         "--num_steps", "2", "--tsr_num_steps", "2", "--splits", "seen",
-                         "--videos", "0", "--out", out + "_base",
-                         "--idm_dir", os.path.join(workdir, "idm")])
-  assert other["settings"]["train_steps"]["idm"] == 2 and "0.5" in other["settings"]["execution"]
+  a = evaluate.apply_defaults(evaluate.parse_args(
+      ["--workdir", workdir, "--episodes", "2", "--idm_dir", os.path.join(workdir, "idm")]))
+  assert a.idm_dir == os.path.join(workdir, "idm") and a.suction_threshold == 0.5
+  a = evaluate.apply_defaults(evaluate.parse_args(["--workdir", workdir, "--episodes", "2"]))
+  assert a.idm_dir == os.path.join(workdir, "idm_redrawn") and a.suction_threshold == 0.9
+  a = evaluate.apply_defaults(evaluate.parse_args(["--workdir", workdir, "--episodes", "2",
+                                                   "--policy", "replay"]))
+  assert a.idm_dir is None                                 # replay reads no IDM
   shipped = str(tmp_path / "pretrained")
   summary = export_pretrained.main(["--workdir", workdir, "--out", shipped])
   assert summary["idm"]["step"] == 4 and summary["planner"]["step"] == 2
@@ -80,15 +89,28 @@ def test_evaluate_and_export_read_the_fine_tuned_idm(workdir, tmp_path, capsys):
 def test_redraw_stage_starts_afresh_when_its_settings_change(workdir):
   # the module's last test on its workdir (pytest --dist loadfile keeps a module's order)
   more = [o for o in REDRAW if "redraw.steps" not in o] + ["--config.redraw.steps=3"]
-  reproduce.run(workdir, "quick", TINY + more)
-  r = json.load(open(os.path.join(workdir, "stages", "redraw.json")))
-  assert (r["from_step"], r["steps"]) == (2, 5)   # from the IDM of idm/, not from step 4
+  r = reproduce.stage_redraw(reproduce.load_config("quick", TINY + more + SERIAL), workdir)
+  assert (r["from_step"], r["steps"], r["complete"]) == (2, 5, True)   # from idm/, not step 4
+  assert json.load(open(os.path.join(workdir, "stages", "redraw.json"))) == r
+  assert load_trained(os.path.join(workdir, "idm_redrawn"), frame_shape=(24, 32, 3)).step == 5
   data = os.path.join(workdir, "redraw", "data")
   levels = np.concatenate([np.load(os.path.join(data, e["file"]))["t_start"]
                            for e in store.load_manifest(data)["shards"]])
   np.testing.assert_array_equal(levels, [0.0, 0.5, 0.0, 0.5])
-  rep = json.load(open(os.path.join(workdir, reproduce.REPORT_JSON)))
-  assert rep["results"]["settings"]["train_steps"]["idm"] == 5
+  # past its deadline, a redraw that has not drawn its demos does not start
+  late = reproduce.load_config("quick", TINY + more + SERIAL + ["--config.redraw.seed=12",
+                                                              "--config.redraw.reserve_s=100"])
+  r = reproduce.stage_redraw(late, workdir, deadline=time.time() + 10)
+  assert (r["steps"], r["complete"]) == (0, False)
+  assert workdir_lib.redrawn_idm(workdir) is None          # so the evaluation reads idm/
+  assert not os.path.exists(os.path.join(workdir, "redraw", "data"))
+  assert not os.path.exists(os.path.join(workdir, "idm_redrawn"))   # nor the old fine-tune
+
+
+def test_the_redraw_stage_runs_as_a_stage_process():
+  a, overrides = reproduce.parse_args(["--workdir", "w", "--stage", "redraw",
+                                       "--config.redraw.episodes=4"])
+  assert a.stage == "redraw" and overrides == ["--config.redraw.episodes=4"]
 
 
 @pytest.mark.parametrize("override, match", [
