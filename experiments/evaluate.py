@@ -102,14 +102,11 @@ def apply_defaults(a):
   if a.workdir is None:
     raise ValueError("give --workdir DIR (a main-job workdir) or --pretrained [DIR]")
   # a main-job workdir whose redraw stage fine-tuned the IDM: that IDM, at its threshold
-  redrawn = None if a.pretrained is not None else workdir_lib.redrawn_idm(a.workdir)
-  if redrawn and a.idm_dir is None and a.policy in ("unipi", "idm_oracle"):
-    a.idm_dir = redrawn["dir"]
-    if a.suction_threshold is None:
-      a.suction_threshold = redrawn["suction_threshold"]
-    print(f"[evaluate] the IDM of {a.idm_dir} (fine-tuned on redrawn demos; --idm_dir "
-          f"{os.path.join(a.workdir, 'idm')} for the other), suction threshold "
-          f"{a.suction_threshold}", flush=True)
+  if a.pretrained is None and a.policy in ("unipi", "idm_oracle"):
+    a.idm_dir, a.suction_threshold, note = workdir_lib.idm_for(a.workdir, a.idm_dir,
+                                                               a.suction_threshold)
+    if note:
+      print(f"[evaluate] {note}", flush=True)
   if a.episodes is None:
     raise ValueError("--episodes is required with --workdir")
   a.num_steps = 32 if a.num_steps is None else a.num_steps

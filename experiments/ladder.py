@@ -19,6 +19,7 @@ import sys
 
 from experiments.cli import run_main
 from unipi_jax.eval import ladder, pretrained
+from unipi_jax.eval import workdir as workdir_lib
 from unipi_jax.planning import ExecutionConfig, SampleConfig
 
 
@@ -68,6 +69,11 @@ def main(argv=None):
     a.workdir = PRETRAINED_OUT
     if a.suction_threshold is None:
       a.suction_threshold = pretrained.shipped_eval(a.pretrained).get("suction_threshold")
+  else:   # a main-job workdir whose redraw stage fine-tuned the IDM: that IDM, at its threshold
+    a.idm_dir, a.suction_threshold, note = workdir_lib.idm_for(a.workdir, a.idm_dir,
+                                                               a.suction_threshold)
+    if note:
+      print(f"[ladder] {note}", flush=True)
   a.suction_threshold = 0.5 if a.suction_threshold is None else a.suction_threshold
   coarse = SampleConfig(a.guidance_coarse, "ddim", a.num_steps)
   tsr = SampleConfig(a.guidance_coarse if a.guidance_tsr is None else a.guidance_tsr, "ddim",

@@ -41,6 +41,21 @@ def redrawn_idm(workdir: str) -> Optional[dict]:
   return dict(record, dir=os.path.join(workdir, record["dir"]))
 
 
+def idm_for(workdir: str, idm_dir: Optional[str] = None,
+            suction_threshold: Optional[float] = None) -> tuple:
+  """(idm_dir, suction_threshold, note) to evaluate main-job workdir `workdir` with: the ones
+  given; else, when its redraw stage fine-tuned an IDM (`redrawn_idm`), that IDM and (unless
+  given) its threshold, with a line saying so as `note`; else the given values and note None."""
+  redrawn = None if idm_dir is not None else redrawn_idm(workdir)
+  if not redrawn:
+    return idm_dir, suction_threshold, None
+  if suction_threshold is None:
+    suction_threshold = redrawn["suction_threshold"]
+  note = (f"the IDM of {redrawn['dir']} (fine-tuned on redrawn demos; --idm_dir "
+          f"{os.path.join(workdir, IDM)} for the other), suction threshold {suction_threshold}")
+  return redrawn["dir"], suction_threshold, note
+
+
 def _env_config(cfg):
   return {k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()}
 
