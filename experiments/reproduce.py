@@ -42,6 +42,7 @@ import time
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 
 import jax  # noqa: E402
+import numpy as np  # noqa: E402
 from jax import monitoring  # noqa: E402
 
 from experiments import cli
@@ -243,6 +244,7 @@ def stage_redraw(c, workdir, deadline=None, overwrite=False):
           f"than redraw.reserve_s / 2 = {float(r.reserve_s) / 2:.0f}; not started", flush=True)
     return _record(workdir, REDRAW, dict(record, steps=0, complete=False))
   env = generate.make_env(c.env, c.data.split, c.resolution, **env_config(c))
+  check_redraw_vocabulary(c, workdir, env)
   generate.write_episodes(env, c.env, c.data.split, int(r.episodes), demos, int(r.seed),
                           batch_size=int(c.data.batch), episodes_per_shard=int(r.episodes_per_shard),
                           progress=False, compress=False, frame_stride=main_job.FRAME_STRIDE)
@@ -259,6 +261,28 @@ def stage_redraw(c, workdir, deadline=None, overwrite=False):
   steps = int(state.step)
   return _record(workdir, REDRAW, dict(record, steps=steps,
                                        complete=steps >= record["num_steps"]))
+
+
+def check_redraw_vocabulary(c, workdir, env):
+  """ValueError naming an instruction of the redraw stage's demos that the trained planner or
+  TSR cannot read (a word its tokenizer never saw in the training demos), before any compile."""
+  from unipi_jax.eval.trained import check_instructions, load_trained
+  goals = generate.demo_goal_fn(env, int(c.redraw.seed), c.data.split)(
+      np.arange(int(c.redraw.episodes)))
+  texts = sorted({env.instruction(g) for g in np.asarray(goals)})
+  shape = (env.config.height, env.config.width, 3)
+  for kind in ("planner", "tsr"):
+    run = os.path.join(workdir, kind)
+    if kind == "tsr" and not os.path.isdir(run):
+      continue
+    model = load_trained(run, frame_shape=shape, abstract=True)
+    try:
+      check_instructions(model.tokenizer, texts, model.config.text.max_len)
+    except ValueError as e:
+      raise ValueError(
+          f"redraw.seed={c.redraw.seed}, redraw.episodes={c.redraw.episodes}: {e} ({kind} run; "
+          f"its vocabulary is that of the data.episodes={c.data.episodes} training demos): "
+          "expected more training demos, or fewer redrawn ones") from None
 
 
 def eval_dirs(c, workdir):

@@ -15,9 +15,9 @@ from unipi_jax.eval import workdir as workdir_lib
 
 from tests.experiments.test_reproduce import TINY
 
-# 32 demos: their instructions hold every word of the 4 redrawn ones (seed 11), which the
-# planner's tokenizer must read
-DATA = ["--config.data.episodes=32", "--config.data.batch=8"]
+# 40 demos (38 after the planner's holdout of 2): their instructions hold every word of the
+# redrawn ones (seed 11), which the planner's tokenizer must read (with 32, "right" is missing)
+DATA = ["--config.data.episodes=40", "--config.data.batch=8"]
 REDRAW = DATA + ["--config." + s for s in (
     "redraw.episodes=4", "redraw.batch=2", "redraw.episodes_per_shard=4", "redraw.t_start=0,0.5",
     "redraw.steps=2", "redraw.batch_size=8", "redraw.holdout=1", "eval.suction_threshold=0.9")]
@@ -105,6 +105,30 @@ def test_redraw_stage_starts_afresh_when_its_settings_change(workdir):
   assert workdir_lib.redrawn_idm(workdir) is None          # so the evaluation reads idm/
   assert not os.path.exists(os.path.join(workdir, "redraw", "data"))
   assert not os.path.exists(os.path.join(workdir, "idm_redrawn"))   # nor the old fine-tune
+
+
+class _Renamed:
+  """The environment with one colour word the training demos never had."""
+
+  def __init__(self, env):
+    self.env = env
+
+  def __getattr__(self, name):
+    return getattr(self.env, name)
+
+  def instruction(self, goal):
+    return self.env.instruction(goal).replace("red", "crimson")
+
+
+@pytest.mark.slow
+def test_demos_the_planner_cannot_read_fail_before_any_compile(workdir):
+  c = reproduce.load_config("quick", TINY + REDRAW + SERIAL + ["--config.redraw.episodes=64"])
+  env = reproduce.generate.make_env(c.env, c.data.split, c.resolution, **reproduce.env_config(c))
+  reproduce.check_redraw_vocabulary(c, workdir, env)   # the 38 demos' words cover these 64
+  with pytest.raises(ValueError, match=r"redraw.seed=11, redraw.episodes=64: instruction .*"
+                                       r"crimson.* not in the run's vocabulary .*planner run; its "
+                                       r"vocabulary is that of the data.episodes=40"):
+    reproduce.check_redraw_vocabulary(c, workdir, _Renamed(env))
 
 
 def test_the_redraw_stage_runs_as_a_stage_process():
