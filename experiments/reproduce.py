@@ -234,10 +234,11 @@ def stage_redraw(c, workdir, deadline=None, overwrite=False):
         shutil.rmtree(folder)
   os.makedirs(root, exist_ok=True)
   atomic.write_json(source_path, source, sort_keys=True)
+  base = source["models"]["idm"]
   record = {"dir": IDM_REDRAWN, "episodes": int(r.episodes),
-            "suction_threshold": float(c.eval.suction_threshold), "t_starts": list(
-      denoised.check_t_starts(r.t_start.split(","))), "from_step": source["models"]["idm"],
-            "num_steps": source["models"]["idm"] + int(r.steps)}
+            "suction_threshold": float(c.eval.suction_threshold),
+            "t_starts": list(denoised.check_t_starts(r.t_start.split(","))),
+            "from_step": base, "num_steps": base + int(r.steps)}
   ready = not stale and os.path.exists(os.path.join(data, "manifest.json"))
   if not ready and deadline is not None and deadline - time.time() < float(r.reserve_s) / 2:
     print(f"[reproduce] redraw: {deadline - time.time():.0f} s left before the deadline, less "
