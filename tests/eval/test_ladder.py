@@ -354,3 +354,52 @@ def test_every_evaluation_writes_the_failure_breakdown(tmp_path):
   md = open(tmp_path / harness.REPORT_FILE).read()
   assert "| split | grasped | painted | regrasped | placed | success |" in md
   assert "| seen | 83.3 | 66.7 | 50.0 | 33.3 | 16.7 |" in md
+
+
+def test_failure_breakdown_per_instruction_kind(tmp_path):
+  """Place episodes of a fake policy reach every stage, Relation ones stop after "painted":
+  the per-kind rows, the per-episode stages and the report's rows say so."""
+  from unipi_jax.envs import registry
+  from unipi_jax.eval import rollout
+  stages = ("grasped", "painted", "regrasped", "placed", "success")
+  env = registry.make("paint_place", height=24, width=32, num_blocks=3, num_bowls=2)
+
+  def fake(goal, keys):
+    b = goal.shape[0]
+    relation = env.goal_kinds(np.asarray(goal)) == env.GOAL_KINDS.index("relation")
+    reached = np.where(relation, 2, 5)
+    progress = np.arange(5)[None] < reached[:, None]
+    return rollout.Rollout(success=progress[:, -1], goal=np.asarray(goal),
+                           frames=np.zeros((b, 1, 2, 2, 3), np.uint8),
+                           plans=np.zeros((b, 0, 0, 2, 2, 3), np.uint8),
+                           controls=np.zeros((b, 4, 7), np.float32), progress=progress)
+
+  res = harness.evaluate(fake, env, str(tmp_path), episodes=12, batch_size=6,
+                        splits=("seen",), max_videos=0, bootstrap=0, stages=stages)
+  by_kind = res["progress_by_kind"]["seen"]
+  n_place, n_rel = (res["table"]["seen"][k]["episodes"] for k in ("place", "relation"))
+  assert n_place + n_rel == 12 and n_place > 0 and n_rel > 0
+  assert {s: r["mean"] for s, r in by_kind["place"].items()} == {s: 100.0 for s in stages}
+  assert {s: r["mean"] for s, r in by_kind["relation"].items()} == {
+      "grasped": 100.0, "painted": 100.0, "regrasped": 0.0, "placed": 0.0, "success": 0.0}
+  assert by_kind["relation"]["grasped"]["episodes"] == n_rel
+  for e in res["episodes"]["seen"]:
+    relation = not e["instruction"].endswith("in the box")
+    assert e["reached"] == (["grasped", "painted"] if relation else list(stages))
+  md = open(tmp_path / harness.REPORT_FILE).read()
+  assert "| seen place | 100.0 | 100.0 | 100.0 | 100.0 | 100.0 |" in md
+  assert "| seen relation | 100.0 | 100.0 | 0.0 | 0.0 | 0.0 |" in md
+  with open(tmp_path / harness.RESULTS_FILE) as f:
+    assert json.load(f)["progress_by_kind"]["seen"]["relation"]["painted"]["successes"] == n_rel
+
+
+def test_progress_by_kind_checks_shapes():
+  flags = {"seen": np.array([[1, 0], [1, 1], [0, 0]], bool)}
+  b = metrics.progress_by_kind(flags, {"seen": np.array([0, 1, 1])}, ("a", "b"))
+  assert b["seen"]["place"]["a"].mean == 100.0 and b["seen"]["relation"]["a"].mean == 50.0
+  assert b["seen"]["relation"]["b"].successes == 1
+  empty = metrics.progress_by_kind(flags, {"seen": np.array([0, 0, 0])}, ("a", "b"))
+  assert empty["seen"]["relation"]["a"].episodes == 0
+  assert metrics.progress_by_kind(flags, {"seen": np.zeros(3)}, ("a", "b"), ("all",)) == {}
+  with pytest.raises(ValueError, match="kinds shape"):
+    metrics.progress_by_kind(flags, {"seen": np.array([0, 1])}, ("a", "b"))

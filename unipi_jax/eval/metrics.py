@@ -129,6 +129,39 @@ def progress_breakdown(progress: dict, stages) -> dict:
   return out
 
 
+def progress_by_kind(progress: dict, kinds: dict, stages, kind_names=KINDS) -> dict:
+  """{split: {kind: {stage: Rate}}}: `progress_breakdown` within each instruction kind.
+
+  progress: {split: bool[N, K]} flags per episode; kinds: {split: int[N]} the index into
+  `kind_names` of each episode's instruction (as for `results_table`). A kind with no
+  episodes in a split gets Rates of 0 episodes. An env of the one kind "all" gets {}.
+  """
+  kind_names = tuple(k for k in kind_names if k != "all")
+  if not kind_names:
+    return {}
+  out = {}
+  for split, flags in progress.items():
+    flags = np.asarray(flags, bool)
+    kind = np.asarray(kinds[split])
+    if kind.shape != flags.shape[:1]:
+      raise ValueError(f"split {split!r}: kinds shape {kind.shape}; expected "
+                       f"({flags.shape[0]},), one per episode of the progress flags")
+    out[split] = progress_breakdown({k: flags[kind == i] for i, k in enumerate(kind_names)},
+                                    stages)
+  return out
+
+
+def kind_rows(breakdown: dict, by_kind: dict) -> dict:
+  """{row: {stage: Rate}} for `breakdown_markdown`: each split's row, then one row
+  "<split> <kind>" per kind of `progress_by_kind`."""
+  rows = {}
+  for split, row in breakdown.items():
+    rows[split] = row
+    for kind, krow in by_kind.get(split, {}).items():
+      rows[f"{split} {kind}"] = krow
+  return rows
+
+
 def breakdown_markdown(breakdown: dict, title: str = "Failure breakdown (% of episodes "
                        "that reached each stage at some step; the task table counts success "
                        "at the episode's end)") -> str:
@@ -147,3 +180,8 @@ def breakdown_markdown(breakdown: dict, title: str = "Failure breakdown (% of ep
 def breakdown_json(breakdown: dict) -> dict:
   """JSON-ready form of `progress_breakdown`."""
   return {split: {k: r.to_json() for k, r in row.items()} for split, row in breakdown.items()}
+
+
+def by_kind_json(by_kind: dict) -> dict:
+  """JSON-ready form of `progress_by_kind`."""
+  return {split: breakdown_json(row) for split, row in by_kind.items()}
