@@ -267,23 +267,20 @@ def stage_redraw(c, workdir, deadline=None, overwrite=False):
 def check_redraw_vocabulary(c, workdir, env):
   """ValueError naming an instruction of the redraw stage's demos that the trained planner or
   TSR cannot read (a word its tokenizer never saw in the training demos), before any compile."""
-  from unipi_jax.eval.trained import check_instructions, load_trained
+  from unipi_jax.eval.trained import load_trained
   goals = generate.demo_goal_fn(env, int(c.redraw.seed), c.data.split)(
       np.arange(int(c.redraw.episodes)))
   texts = sorted({env.instruction(g) for g in np.asarray(goals)})
   shape = (env.config.height, env.config.width, 3)
-  for kind in ("planner", "tsr"):
-    run = os.path.join(workdir, kind)
-    if kind == "tsr" and not os.path.isdir(run):
-      continue
-    model = load_trained(run, frame_shape=shape, abstract=True)
-    try:
-      check_instructions(model.tokenizer, texts, model.config.text.max_len)
-    except ValueError as e:
-      raise ValueError(
-          f"redraw.seed={c.redraw.seed}, redraw.episodes={c.redraw.episodes}: {e} ({kind} run; "
-          f"its vocabulary is that of the data.episodes={c.data.episodes} training demos): "
-          "expected more training demos, or fewer redrawn ones") from None
+  models = {kind: load_trained(os.path.join(workdir, kind), frame_shape=shape, abstract=True)
+            for kind in ("planner", "tsr") if os.path.isdir(os.path.join(workdir, kind))}
+  try:
+    policies.check_vocabulary(env, models, texts)
+  except ValueError as e:
+    raise ValueError(
+        f"redraw.seed={c.redraw.seed}, redraw.episodes={c.redraw.episodes}: {e}; the "
+        f"vocabulary is that of the data.episodes={c.data.episodes} training demos: "
+        "expected more training demos, or fewer redrawn ones") from None
 
 
 def eval_dirs(c, workdir):

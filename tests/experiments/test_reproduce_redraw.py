@@ -125,8 +125,8 @@ def test_demos_the_planner_cannot_read_fail_before_any_compile(workdir):
   c = reproduce.load_config("quick", TINY + REDRAW + SERIAL + ["--config.redraw.episodes=64"])
   env = reproduce.generate.make_env(c.env, c.data.split, c.resolution, **reproduce.env_config(c))
   reproduce.check_redraw_vocabulary(c, workdir, env)   # the 38 demos' words cover these 64
-  with pytest.raises(ValueError, match=r"redraw.seed=11, redraw.episodes=64: instruction .*"
-                                       r"crimson.* not in the run's vocabulary .*planner run; its "
+  with pytest.raises(ValueError, match=r"redraw.seed=11, redraw.episodes=64: .*\(planner run\): "
+                                       r"instruction .*crimson.* not in the run's vocabulary.*; the "
                                        r"vocabulary is that of the data.episodes=40"):
     reproduce.check_redraw_vocabulary(c, workdir, _Renamed(env))
 

@@ -118,10 +118,12 @@ def token_encoder(coarse: Trained, tsr: Optional[Trained], instruction: Callable
   return encode
 
 
-def check_vocabulary(env, models: dict) -> None:
-  """ValueError naming an instruction of the env's split that a text model of `models` cannot
-  read (a word outside its vocabulary, or longer than its text.max_len), before any compile."""
-  texts = sorted({env.instruction(g) for g in env.goal_table()})
+def check_vocabulary(env, models: dict, texts=None) -> None:
+  """ValueError naming an instruction of the env's split (or of `texts`) that a text model of
+  `models` cannot read (a word outside its vocabulary, or longer than its text.max_len),
+  before any compile."""
+  if texts is None:
+    texts = sorted({env.instruction(g) for g in env.goal_table()})
   for name, m in models.items():
     if m is not None and m.tokenizer is not None and m.config.text.encoder == "learned":
       try:
