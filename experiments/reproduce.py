@@ -106,12 +106,11 @@ def training_config(c, kind, data_dir):
   return config
 
 
-def _stage_json(workdir, kind):
-  return os.path.join(workdir, "stages", f"{kind}.json")
+_stage_json = workdir_lib.stage_record
 
 
 def _record(workdir, kind, result):
-  os.makedirs(os.path.join(workdir, "stages"), exist_ok=True)
+  os.makedirs(os.path.join(workdir, workdir_lib.STAGES), exist_ok=True)
   atomic.write_json(_stage_json(workdir, kind), result, allow_nan=False)
   return result
 

@@ -8,7 +8,7 @@ from unipi_jax.eval import workdir as workdir_lib
 def _record(wd, **fields):
   os.makedirs(os.path.join(wd, "stages"), exist_ok=True)
   record = dict(dict(dir="idm_redrawn", suction_threshold=0.98, from_step=100, steps=400), **fields)
-  with open(os.path.join(wd, workdir_lib.REDRAW_RECORD), "w") as f:
+  with open(workdir_lib.stage_record(wd, "redraw"), "w") as f:
     json.dump(record, f)
 
 
@@ -34,3 +34,7 @@ def test_a_fine_tune_that_never_trained_is_not_used(tmp_path):
   wd = str(tmp_path)
   _record(wd, steps=0, complete=False)                    # the stage did not start (time budget)
   assert workdir_lib.redrawn_idm(wd) is None and workdir_lib.idm_for(wd) == (None, None, None)
+
+
+def test_stage_records_live_under_stages():
+  assert workdir_lib.stage_record("/w", "redraw") == os.path.join("/w", "stages", "redraw.json")

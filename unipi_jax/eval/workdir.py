@@ -24,7 +24,12 @@ def paths(workdir: str, dirs: Optional[dict] = None) -> dict:
   return out
 
 
-REDRAW_RECORD = os.path.join("stages", "redraw.json")   # the main job's redraw stage
+STAGES = "stages"   # the main job's stage records: DIR/stages/<stage>.json
+
+
+def stage_record(workdir: str, stage: str) -> str:
+  """The path of the main job's record of stage `stage` ("data", "planner", "redraw", ...)."""
+  return os.path.join(workdir, STAGES, f"{stage}.json")
 
 
 def redrawn_idm(workdir: str) -> Optional[dict]:
@@ -32,7 +37,7 @@ def redrawn_idm(workdir: str) -> Optional[dict]:
   (DIR/stages/redraw.json: "suction_threshold", "from_step", "steps", ..., and "dir", the
   run's folder under `workdir`), or None when `workdir` has none or it has not trained yet.
   The evaluation and the export of a workdir read it in place of DIR/idm."""
-  path = os.path.join(workdir, REDRAW_RECORD)
+  path = stage_record(workdir, "redraw")
   if not os.path.exists(path):
     return None
   record = store.read_json(path)
