@@ -27,8 +27,8 @@ def _run(env, seed, outcomes, **settings):
   for split, rows in outcomes.items():
     episodes[split] = [{"instruction": _texts(env, split, kind)[i], "success": n == len(STAGES),
                         "reached": list(STAGES[:n])} for i, (kind, n) in enumerate(rows)]
-  return {"settings": dict(dict(policy="unipi", execution="E", seed=seed, batch_size=16,
-                                backend="cpu"), **settings),
+  return {"settings": {"policy": "unipi", "execution": "E", "seed": seed, "batch_size": 16,
+                       "backend": "cpu", **settings},
           "episodes": episodes}
 
 

@@ -11,7 +11,7 @@ and so is a seed given twice (the same scenes counted twice).
 from __future__ import annotations
 
 import os
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
