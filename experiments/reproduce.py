@@ -106,12 +106,9 @@ def training_config(c, kind, data_dir):
   return config
 
 
-_stage_json = workdir_lib.stage_record
-
-
 def _record(workdir, kind, result):
   os.makedirs(os.path.join(workdir, workdir_lib.STAGES), exist_ok=True)
-  atomic.write_json(_stage_json(workdir, kind), result, allow_nan=False)
+  atomic.write_json(workdir_lib.stage_record(workdir, kind), result, allow_nan=False)
   return result
 
 
@@ -201,7 +198,7 @@ def _trained_steps(c, workdir):
   """{model: its recorded updates} of the training stages (stages/<model>.json)."""
   out = {}
   for kind in train_stages(c):
-    with open(_stage_json(workdir, kind)) as f:
+    with open(workdir_lib.stage_record(workdir, kind)) as f:
       out[kind] = int(json.load(f)["steps"])
   return out
 
@@ -406,7 +403,7 @@ def run_stage_processes(workdir, name, overrides, kinds, optional=(), deadline=N
   out = {}
   for kind in kinds:
     if kind not in failed:
-      with open(_stage_json(workdir, kind)) as f:
+      with open(workdir_lib.stage_record(workdir, kind)) as f:
         out[kind] = json.load(f)
   return out
 

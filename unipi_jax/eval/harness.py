@@ -103,36 +103,32 @@ def evaluate(episode_fn: Callable, env, out_dir: str, *, episodes: int,
     outcomes[name], kinds[name] = out.success, env.goal_kinds(out.goal)
     per_episode[name] = [{"instruction": env.instruction(g), "success": bool(s)}
                          for g, s in zip(out.goal, out.success)]
-    if out.progress.shape[1] == len(stages):
-      for entry, flags in zip(per_episode[name], np.asarray(out.progress, bool)):
+    if out.progress.shape[1]:
+      progress[name] = np.asarray(out.progress, bool)
+      for entry, flags in zip(per_episode[name], progress[name]):
         entry["reached"] = [s for s, f in zip(stages, flags) if f]
     videos[name] = _gif_entries(out_dir, name, out, max_videos, env.instruction)
     has_plans = has_plans and out.plans.shape[1] > 0
     seconds[name] = dt
-    if out.progress.shape[1]:
-      progress[name] = out.progress
   table = metrics.results_table(outcomes, kinds, bootstrap=bootstrap, kind_names=env.GOAL_KINDS)
-  breakdown = metrics.progress_breakdown(progress, stages) if progress else {}
-  by_kind = (metrics.progress_by_kind(progress, kinds, stages, env.GOAL_KINDS)
-             if progress else {})
+  failures = metrics.failure_breakdowns(progress, kinds, stages, env.GOAL_KINDS)
   settings = dict(settings or {}, episodes_per_split=episodes, batch_size=batch_size, seed=seed,
                   backend=jax.default_backend())
   results = {"table": metrics.table_json(table), "settings": settings, "seconds": seconds,
              "episodes": per_episode, "videos": videos,
-             "progress": metrics.breakdown_json(breakdown),
-             "progress_by_kind": metrics.by_kind_json(by_kind)}
+             "progress": failures["progress"],
+             "progress_by_kind": failures["progress_by_kind"]}
   atomic.write_json(os.path.join(out_dir, RESULTS_FILE), results, allow_nan=False)
   timing = "Wall time per split (s, including compilation in the first): " + ", ".join(
       f"{k} {v:.1f}" for k, v in seconds.items())
   table_md = metrics.table_markdown(table)
-  breakdown_md = metrics.breakdown_markdown(metrics.kind_rows(breakdown, by_kind))
-  if breakdown:
-    table_md += "\n" + breakdown_md
+  if failures["breakdown_markdown"]:
+    table_md += "\n" + failures["breakdown_markdown"]
   md = report.report_markdown(title, table_md, settings, videos, timing,
                               **({} if has_plans else {"gallery": "Executed rollouts"}))
   atomic.write_bytes(os.path.join(out_dir, REPORT_FILE), md.encode())
   results["markdown_table"] = metrics.table_markdown(table)
-  results["breakdown_markdown"] = breakdown_md
+  results["breakdown_markdown"] = failures["breakdown_markdown"]
   results["out_dir"] = out_dir
   return results
 

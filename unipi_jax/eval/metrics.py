@@ -185,3 +185,15 @@ def breakdown_json(breakdown: dict) -> dict:
 def by_kind_json(by_kind: dict) -> dict:
   """JSON-ready form of `progress_by_kind`."""
   return {split: breakdown_json(row) for split, row in by_kind.items()}
+
+
+def failure_breakdowns(progress: dict, kinds: dict, stages, kind_names=KINDS) -> dict:
+  """The failure breakdown of an evaluation: {"progress": per split, "progress_by_kind": per
+  split and kind (both JSON-ready), "breakdown_markdown": one table of both}; all empty when
+  `progress` ({split: bool[N, K]}) is."""
+  if not progress:
+    return {"progress": {}, "progress_by_kind": {}, "breakdown_markdown": ""}
+  breakdown = progress_breakdown(progress, stages)
+  by_kind = progress_by_kind(progress, kinds, stages, kind_names)
+  return {"progress": breakdown_json(breakdown), "progress_by_kind": by_kind_json(by_kind),
+          "breakdown_markdown": breakdown_markdown(kind_rows(breakdown, by_kind))}

@@ -91,19 +91,15 @@ def pool(runs: Sequence[dict], env, *, names: Sequence[str] = (), bootstrap: int
     if stages and all("reached" in e for e in episodes):
       progress[split] = np.array([[s in e["reached"] for s in stages] for e in episodes], bool)
   table = metrics.results_table(outcomes, kinds, bootstrap=bootstrap, kind_names=env.GOAL_KINDS)
-  complete = len(progress) == len(splits)
-  breakdown = metrics.progress_breakdown(progress, stages) if complete else {}
-  by_kind = metrics.progress_by_kind(progress, kinds, stages, env.GOAL_KINDS) if complete else {}
+  failures = metrics.failure_breakdowns(progress if len(progress) == len(splits) else {},
+                                        kinds, stages, env.GOAL_KINDS)
   settings = {k: v for k, v in runs[0]["settings"].items() if k not in FREE_SETTINGS}
   return {"table": metrics.table_json(table), "settings": settings,
           "runs": [{"name": n, "seed": r["settings"].get("seed"),
                     "episodes": {s: len(r["episodes"][s]) for s in splits},
                     "successes": {s: sum(e["success"] for e in r["episodes"][s]) for s in splits}}
                    for n, r in zip(names, runs)],
-          "progress": metrics.breakdown_json(breakdown),
-          "progress_by_kind": metrics.by_kind_json(by_kind),
-          "markdown_table": metrics.table_markdown(table),
-          "breakdown_markdown": metrics.breakdown_markdown(metrics.kind_rows(breakdown, by_kind))}
+          "markdown_table": metrics.table_markdown(table), **failures}
 
 
 def write(pooled: dict, out_dir: str, title: str = "Pooled evaluation") -> None:
