@@ -5,6 +5,7 @@ import time
 import pytest
 
 from experiments import reproduce
+from unipi_jax.eval import workdir
 
 
 @pytest.fixture
@@ -57,5 +58,5 @@ def test_evaluate_paused_evaluates_what_training_reached(tmp_path, fake_stages):
   with pytest.raises(RuntimeError, match="evaluation was reached"):
     reproduce.run(str(tmp_path), "quick", sets, time_budget=600.0, evaluate_paused=True)
   assert fake_stages["eval"] == 1
-  planner = reproduce.json.load(open(reproduce._stage_json(str(tmp_path), "planner")))
+  planner = reproduce.json.load(open(workdir.stage_record(str(tmp_path), "planner")))
   assert planner == {"dir": str(tmp_path), "steps": 5, "num_steps": 10, "complete": False}
