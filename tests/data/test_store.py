@@ -68,6 +68,18 @@ def test_a_range_of_episodes_reads_only_its_shards(tmp_path):
       ds.episodes_range(start, stop)
 
 
+def test_consecutive_small_ranges_read_each_shard_once(tmp_path, monkeypatch):
+  _write(tmp_path)                                      # shards of 3, 3 and 1 episodes
+  ds = dataset.DemoDataset.open(str(tmp_path))
+  reads, read = [], store.read_shard
+  monkeypatch.setattr(store, "read_shard", lambda d, e, s: reads.append(e["file"]) or read(d, e, s))
+  seeds = [ds.episodes_range(i, i + 1, ["seed"])["seed"][0] for i in range(7)]
+  assert seeds == [0, 1, 2, 100, 101, 102, 200]
+  assert reads == ["shard-00000.npz", "shard-00001.npz", "shard-00002.npz"]
+  ds.episodes_range(6, 7, ["seed", "frames"])           # other keys: read again
+  assert reads[-1] == "shard-00002.npz" and len(reads) == 4
+
+
 def test_corrupt_and_missing_shards_are_detected(tmp_path):
   _write(tmp_path)
   path = tmp_path / "shard-00001.npz"

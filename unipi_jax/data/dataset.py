@@ -30,6 +30,7 @@ class DemoDataset:
     self.specs = manifest["arrays"]
     self.tasks = (list(manifest["config"]["tasks"]) if manifest.get("tasks")
                   else [manifest.get("env")])
+    self._last = None   # (shard index, keys, arrays): the shard `episodes_range` read last
 
   @classmethod
   def open(cls, directory, verify=True):
@@ -77,7 +78,8 @@ class DemoDataset:
 
   def episodes_range(self, start, stop, keys=None):
     """Episodes [start, stop) as one dict of numpy arrays, reading only the shards that hold
-    them (so a long dataset is read a piece at a time)."""
+    them (so a long dataset is read a piece at a time). The last shard read is kept, so
+    consecutive ranges smaller than a shard read (and checksum) each shard once."""
     if not 0 <= start < stop <= self.episodes:
       raise ValueError(f"episodes [{start}, {stop}); expected 0 <= start < stop <= "
                        f"{self.episodes}, the episodes of {self.directory}")
@@ -86,7 +88,9 @@ class DemoDataset:
     parts = []
     for i in range(start // per, (stop - 1) // per + 1):
       lo = i * per
-      arrays = self.shard(i, keys)
+      if self._last is None or self._last[:2] != (i, keys):
+        self._last = (i, keys, self.shard(i, keys))
+      arrays = self._last[2]
       parts.append({k: v[max(start - lo, 0):stop - lo] for k, v in arrays.items()})
     return {k: np.concatenate([p[k] for p in parts]) for k in keys}
 
