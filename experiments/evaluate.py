@@ -4,6 +4,12 @@
 
   python -m experiments.evaluate --pretrained [DIR]     # the shipped weights, on a CPU too
 
+  # store the plans of an open-loop evaluation, then execute the same plans with another
+  # inverse dynamics or executor (no planner: minutes on a CPU instead of the planner's time)
+  python -m experiments.evaluate --pretrained --seed 5 --save_plans --out runs/p5
+  python -m experiments.evaluate --pretrained --seed 5 --policy plans --plans_dir runs/p5 \
+      --idm_dir OTHER_IDM --suction_threshold 0.9 --out runs/p5_other
+
   # a multi-task run on held-out tasks: one harness cell per task, per-task success +- s.e.
   python -m experiments.evaluate --workdir DIR --episodes N --suite cliport_test
   python -m experiments.evaluate --workdir DIR --episodes N --tasks a,b [--policy baseline]
@@ -42,7 +48,8 @@ def parse_args(argv):
                       "--pretrained)")
   p.add_argument("--policy", default="unipi", choices=policies.POLICIES,
                  help="idm_oracle: the inverse dynamics on the oracle's video (a perfect planner); "
-                 "replay: the demos' plan-level labels through the executor")
+                 "replay: the demos' plan-level labels through the executor; plans: the plans "
+                 "stored in --plans_dir (--save_plans) executed by this IDM and executor")
   p.add_argument("--batch", type=int, default=16, help="scenes per jitted batch")
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--splits", default="seen,novel")
@@ -70,12 +77,17 @@ def parse_args(argv):
                       "0.5, or the shipped weights' setting)")
   p.add_argument("--num_actions", type=int, default=0, help="plan actions per episode (0: cover it)")
   p.add_argument("--videos", type=int, default=4, help="plan/rollout GIFs per split")
-  for k in ("data", "planner", "tsr", "idm", "policy"):
+  p.add_argument("--save_plans", action="store_true",
+                 help="store every plan (open-loop unipi) in OUT/plans-<split>.npz")
+  for k in DIRS:
     p.add_argument(f"--{k}_dir", default=None, help=f"override DIR/{k}")
+  p.add_argument("--plans_dir", default=None,
+                 help="with --policy plans: an evaluation's --out that stored its plans")
   return p.parse_args(argv)
 
 
 SPLITS = ("seen", "novel")
+DIRS = ("data", "planner", "tsr", "idm", "policy")
 DEFAULT_PRETRAINED = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                                   "pretrained", "paint_place")
 PRETRAINED_EPISODES = 16
@@ -102,7 +114,7 @@ def apply_defaults(a):
   if a.workdir is None:
     raise ValueError("give --workdir DIR (a main-job workdir) or --pretrained [DIR]")
   # a main-job workdir whose redraw stage fine-tuned the IDM: that IDM, at its threshold
-  if a.pretrained is None and a.policy in ("unipi", "idm_oracle"):
+  if a.pretrained is None and a.policy in ("unipi", "idm_oracle", "plans"):
     a.idm_dir, a.suction_threshold, note = workdir_lib.idm_for(a.workdir, a.idm_dir,
                                                                a.suction_threshold)
     if note:
@@ -124,6 +136,13 @@ def check_args(a):
                      f"comma-separated subset of {','.join(SPLITS)}")
   if not 0.0 < a.suction_threshold < 1.0:
     raise ValueError(f"--suction_threshold={a.suction_threshold}; expected a probability in (0, 1)")
+  if a.save_plans and (a.tasks or a.suite or a.policy != "unipi"):
+    raise ValueError(f"--save_plans with --policy {a.policy}"
+                     f"{' and a task list' if a.tasks or a.suite else ''}: only a unipi "
+                     "evaluation of one task stores its plans")
+  if (a.plans_dir is None) != (a.policy != "plans"):
+    raise ValueError(f"--plans_dir={a.plans_dir!r} with --policy {a.policy}: --policy plans "
+                     "executes the plans of --plans_dir, and only it reads them")
   for name in ("episodes", "batch", "num_steps"):
     if getattr(a, name) < 1:
       raise ValueError(f"--{name}={getattr(a, name)}; expected >= 1")
@@ -149,8 +168,7 @@ def main(argv=None):
   a = apply_defaults(parse_args(sys.argv[1:] if argv is None else argv))
   splits = check_args(a)
   e = eval_section(a)
-  dirs = {k: getattr(a, f"{k}_dir") for k in ("data", "planner", "tsr", "idm", "policy")
-          if getattr(a, f"{k}_dir")}
+  dirs = {k: getattr(a, f"{k}_dir") for k in DIRS + (policies.PLANS,) if getattr(a, f"{k}_dir")}
   if a.tasks and a.suite:
     raise ValueError(f"--tasks {a.tasks!r} and --suite {a.suite!r}: give one")
   if a.tasks or a.suite:
@@ -164,7 +182,8 @@ def main(argv=None):
   results = policies.evaluate_workdir(
       a.workdir, policies.options_from_config(e), policy=a.policy, episodes=e.episodes,
       batch_size=e.batch, seed=e.seed, out_dir=a.out, splits=splits, max_videos=e.videos,
-      dirs=dirs, concurrent=jax.default_backend() == "cpu")   # the splits at once: 30% less time
+      dirs=dirs, concurrent=jax.default_backend() == "cpu",   # the splits at once: 30% less time
+      save_plans=a.save_plans)
   print(results["markdown_table"])
   if results.get("breakdown_markdown"):
     print(results["breakdown_markdown"])

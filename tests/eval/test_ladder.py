@@ -2,11 +2,11 @@
 alone, whether plans follow the instruction, the failure breakdown; unknown rungs and policies fail before any compile.
 
 The environment is the one of tests/eval/test_oracle_harness.py (24x32, 3 blocks, 2 bowls);
-the workdir holds only its data manifest (and, for the IDM rung, an untrained IDM run).
+the workdir holds only its data manifest (and, for the IDM rung, an untrained IDM run): the
+fixtures `env`, `workdir` and `idm_run` of tests/eval/conftest.py.
 Times on a shared 2-core CPU (compiles included): replay of 32 scenes ~200 s, two
 sensitivity rows ~170 s, the IDM rung ~290 s, the planner probe ~140 s (marked slow).
 """
-import dataclasses
 import json
 import os
 
@@ -16,8 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from unipi_jax import atomic
-from unipi_jax.data import generate, store
+from unipi_jax.data import generate
 from unipi_jax.envs import robot
 from unipi_jax.envs.tasks.paint_place import oracle
 from unipi_jax.eval import harness, ladder, metrics, policies
@@ -26,21 +25,6 @@ from unipi_jax.planning import actions as actions_lib
 
 SCENES = 32            # the replay runs all of them in one jitted batch
 REPLAY_FLOOR = 0.9     # success of the replayed demo labels on SCENES fresh scenes
-
-
-@pytest.fixture(scope="module")
-def env():
-  return generate.make_env("paint_place", "seen", (24, 32), num_blocks=3, num_bowls=2)
-
-
-@pytest.fixture(scope="module")
-def workdir(env, tmp_path_factory):
-  wd = str(tmp_path_factory.mktemp("ladder"))
-  os.makedirs(os.path.join(wd, "data"))
-  atomic.write_json(os.path.join(wd, "data", store.MANIFEST), {
-      "env": "paint_place", "config": {"env_config": generate._jsonable(
-          dataclasses.asdict(env.config))}}, sort_keys=True)
-  return wd
 
 
 def test_unknown_rung_or_policy_is_a_value_error_before_any_compile(workdir):
@@ -196,27 +180,6 @@ def test_progress_breakdown_table():
   assert metrics.breakdown_json(b)["seen"]["painted"]["successes"] == 2
   with pytest.raises(ValueError, match="progress shape"):
     metrics.progress_breakdown(flags, ("grasped",))
-
-
-@pytest.fixture(scope="module")
-def idm_run(workdir, env):
-  """An untrained IDM run (experiments/configs/idm.py:tiny, initial weights) in workdir/idm."""
-  from experiments.configs import idm as idm_config
-  from unipi_jax.training import checkpoint, networks
-  from unipi_jax.training.optim import make_optimizer
-  from unipi_jax.training.state import TrainState
-  cfg = idm_config.get_config("tiny")
-  cfg.idm.frame_gap, cfg.idm.action_offset = 4, 3
-  d = os.path.join(workdir, "idm")
-  checkpoint.write_config(d, cfg)
-  module = networks.build_model(cfg)
-  frames = jnp.zeros((1, 2, env.config.height, env.config.width, 3))
-  params = module.init({"params": jax.random.key(0), "dropout": jax.random.key(1)}, frames)["params"]
-  state = TrainState.create(params=params, tx=make_optimizer(cfg), rng=jax.random.key(2))
-  manager = checkpoint.make_manager(d, cfg)
-  checkpoint.save(manager, state, cfg, {})
-  manager.wait_until_finished()
-  return d
 
 
 @pytest.mark.slow

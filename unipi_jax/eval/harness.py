@@ -26,7 +26,8 @@ import jax
 import numpy as np
 
 from unipi_jax import atomic
-from unipi_jax.eval import metrics, report, rollout as rollout_lib
+from unipi_jax.eval import metrics, report, rollout as rollout_lib, stored_plans
+from unipi_jax.models.frames import to_uint8
 
 RESULTS_FILE, REPORT_FILE = "results.json", "report.md"
 
@@ -56,11 +57,23 @@ def _gif_entries(out_dir, split, out, max_videos, instruction):
                                 out.success, max_videos=max_videos)
 
 
+def _store_plans(out_dir, split, out, split_seed):
+  """Writes the split's float plans (`stored_plans.write`); returns `out` with uint8 plans."""
+  if not np.issubdtype(out.plans.dtype, np.floating):
+    raise ValueError(f"save_plans: the episode function returned {out.plans.dtype} plans; "
+                     "expected the sampler's floats (unipi_episode_fn with float_plans)")
+  n = len(out.goal)
+  stored_plans.write(out_dir, split, out.goal,
+                     rollout_lib.episode_keys(split_seed, np.arange(n)), out.plans,
+                     num_actions=out.frames.shape[1] - 1)
+  return out.replace(plans=np.asarray(to_uint8(out.plans)))
+
+
 def evaluate(episode_fn: Callable, env, out_dir: str, *, episodes: int,
              batch_size: int, seed: int = 0, encode: Callable = lambda g: {},
              splits=("seen", "novel"), settings: Optional[dict] = None, max_videos: int = 4,
              bootstrap: int = 1000, title: str = "UniPi evaluation",
-             stages=None, concurrent: bool = False) -> dict:
+             stages=None, concurrent: bool = False, save_plans: bool = False) -> dict:
   """Runs every split, writes results.json, report.md and GIFs; returns the results dict.
 
   Args:
@@ -81,6 +94,8 @@ def evaluate(episode_fn: Callable, env, out_dir: str, *, episodes: int,
     concurrent: run the splits in threads at once (same episodes and results): on a
       2-core CPU, one jitted batch keeps about 1.25 cores busy, and two planner batches at
       once took 42 s against 60 s one after the other (BUILD.md section 5).
+    save_plans: write each split's plans to `plans-<split>.npz` (`eval.stored_plans`);
+      `episode_fn` must return them as floats (one open-loop plan an episode).
   """
   if episodes < 1:
     raise ValueError(f"episodes={episodes}; expected >= 1")
@@ -100,6 +115,8 @@ def evaluate(episode_fn: Callable, env, out_dir: str, *, episodes: int,
     runs = [one(i) for i in range(len(splits))]
   for split, (out, dt) in zip(splits, runs):
     name = "all" if split is None else split
+    if save_plans:
+      out = _store_plans(out_dir, split, out, seed + 1000 * splits.index(split))
     outcomes[name], kinds[name] = out.success, env.goal_kinds(out.goal)
     per_episode[name] = [{"instruction": env.instruction(g), "success": bool(s)}
                          for g, s in zip(out.goal, out.success)]

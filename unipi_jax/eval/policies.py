@@ -8,6 +8,8 @@ Policies (`BUILDERS`):
   oracle      the scripted oracle through the same harness
   idm_oracle  the inverse dynamics on the oracle's own video (UniPi with a perfect planner)
   replay      the demos' plan-level labels through the executor (`eval.replay`)
+  plans       the plans an open-loop unipi evaluation stored (`save_plans`), executed again
+              with this workdir's inverse dynamics and executor (`eval.stored_plans`)
   baseline    a Table 1 baseline run (`policy/`: transformer BC / TT or state-based
               diffusion, `eval.baselines`) through the same executor
 
@@ -31,7 +33,7 @@ import jax
 from unipi_jax.envs import suites
 from unipi_jax.eval import agent as agent_lib
 from unipi_jax.eval import baselines as baselines_lib
-from unipi_jax.eval import harness, replay
+from unipi_jax.eval import harness, replay, stored_plans
 from unipi_jax.eval import rollout as rollout_lib
 from unipi_jax.eval import workdir as workdir_lib
 from unipi_jax.eval import trained as trained_lib
@@ -39,6 +41,9 @@ from unipi_jax.eval.trained import Trained, load_trained
 from unipi_jax.models import count_params
 from unipi_jax.planning.planner import SampleConfig
 from unipi_jax.planning.policy import ExecutionConfig
+
+
+PLANS = "plans"   # the `dirs` key of policy "plans": the folder of stored plans
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,12 +56,15 @@ class Options:
     execution: the executor (its frame stride and action space come from the IDM run).
     num_actions: plan actions per episode (None: enough to cover the episode).
     use_tsr: plan with the temporal SR model.
+    float_plans: the unipi episodes return their plans as the sampler made them (float32),
+      for `harness.evaluate(save_plans=True)`.
   """
   coarse_sampling: SampleConfig = SampleConfig()
   tsr_sampling: Optional[SampleConfig] = None
   execution: ExecutionConfig = ExecutionConfig()
   num_actions: Optional[int] = None
   use_tsr: bool = True
+  float_plans: bool = False
 
 
 def options_from_config(e) -> Options:
@@ -140,10 +148,12 @@ def oracle_episode_fn(env) -> rollout_lib.BoundJit:
       env, goal, keys, num_steps=length, frame_stride=stride, oracle_action=env.oracle_action)))
 
 
-def unipi_episode_fn(env, agent, params, num_actions: int) -> rollout_lib.BoundJit:
+def unipi_episode_fn(env, agent, params, num_actions: int,
+                     float_plans: bool = False) -> rollout_lib.BoundJit:
   """jit((goal, keys, text, tsr_text) -> Rollout) of the UniPi agent, `params` bound."""
   fn = jax.jit(lambda p, goal, keys, text, tsr_text: rollout_lib.unipi_episodes(
-      env, agent, p, goal, keys, text, tsr_text, num_actions=num_actions))
+      env, agent, p, goal, keys, text, tsr_text, num_actions=num_actions,
+      float_plans=float_plans))
   return rollout_lib.BoundJit(fn, (params,))
 
 
@@ -183,7 +193,7 @@ def build_unipi(paths, env, options: Options, abstract: bool = False) -> Policy:
                   tsr_sampling=str(agent.tsr) if options.use_tsr else "none",
                   execution=str(agent.execution), plan_actions=n, horizon=agent.planner.horizon,
                   **_runs(models))
-  return Policy(unipi_episode_fn(env, agent, params, n),
+  return Policy(unipi_episode_fn(env, agent, params, n, options.float_plans),
                 token_encoder(models["planner"], models["tsr"], env.instruction), settings,
                 "UniPi: task completion on seen and novel instructions", models, agent)
 
@@ -194,18 +204,46 @@ def build_oracle(paths, env, options: Options, abstract: bool = False) -> Policy
                 "Scripted oracle through the evaluation harness")
 
 
-def build_idm_oracle(paths, env, options: Options, abstract: bool = False) -> Policy:
-  """The IDM run of `paths` on the oracle's video."""
+def _load_idm(paths, env, abstract):
   idm = _load(paths[workdir_lib.IDM], env, abstract)
   if idm.config.kind != "idm":
     raise ValueError(f"{paths[workdir_lib.IDM]} is a {idm.config.kind!r} run; expected an "
                      "inverse dynamics run")
+  return idm
+
+
+def build_idm_oracle(paths, env, options: Options, abstract: bool = False) -> Policy:
+  """The IDM run of `paths` on the oracle's video."""
+  idm = _load_idm(paths, env, abstract)
   execution = agent_lib.idm_execution(idm, options.execution)
   n = options.num_actions or default_num_actions(env, execution.frame_stride)
   fn = idm_oracle_episode_fn(env, rollout_lib.idm_pair_apply(idm.model, execution.action_space),
                              idm.params, execution, n)
   return Policy(fn, no_text, dict(execution=str(execution), plan_actions=n, **_runs({"idm": idm})),
                 "Inverse dynamics on the oracle's video (a perfect planner)", {"idm": idm})
+
+
+def _plans_dir(paths) -> str:
+  if not paths.get(PLANS):
+    raise ValueError("policy='plans' needs the folder of an evaluation that stored its plans "
+                     "(dirs={'plans': DIR}, --plans_dir DIR)")
+  return paths[PLANS]
+
+
+def build_stored_plans(paths, env, options: Options, abstract: bool = False) -> Policy:
+  """The IDM run of `paths` executing the plans stored in `paths["plans"]` (open loop)."""
+  stored = stored_plans.load(_plans_dir(paths))
+  idm = _load_idm(paths, env, abstract)
+  execution = agent_lib.idm_execution(idm, options.execution)
+  n = options.num_actions or stored["num_actions"]
+  if execution.replan_every < n:
+    raise ValueError(f"replan_every={execution.replan_every}: policy='plans' executes the "
+                     "stored open-loop plans; expected open loop (replan_every 0)")
+  fn = stored_plans.episode_fn(env, rollout_lib.idm_pair_apply(idm.model, execution.action_space),
+                               idm.params, execution, stored, n)
+  return Policy(fn, no_text, dict(execution=str(execution), plan_actions=n,
+                                  plans=os.path.abspath(paths[PLANS]), **_runs({"idm": idm})),
+                "UniPi's stored plans executed by the inverse dynamics", {"idm": idm})
 
 
 def build_replay(paths, env, options: Options, abstract: bool = False) -> Policy:
@@ -244,7 +282,7 @@ def build_baseline(paths, env, options: Options, abstract: bool = False) -> Poli
 
 
 BUILDERS = {"unipi": build_unipi, "oracle": build_oracle, "idm_oracle": build_idm_oracle,
-            "replay": build_replay, "baseline": build_baseline}
+            "replay": build_replay, "baseline": build_baseline, "plans": build_stored_plans}
 POLICIES = tuple(BUILDERS)
 
 
@@ -258,18 +296,28 @@ def evaluate_workdir(workdir: str, options: Options = Options(), *, policy: str 
                      episodes: int = 32, batch_size: int = 16, seed: int = 0,
                      out_dir: Optional[str] = None, splits=("seen", "novel"),
                      max_videos: int = 4, dirs: Optional[dict] = None,
-                     concurrent: bool = False) -> dict:
+                     concurrent: bool = False, save_plans: bool = False) -> dict:
   """Evaluates `policy` on the environment of `workdir`/data; returns the results dict.
 
   `concurrent` runs the splits at once in threads (`harness.evaluate`).
+  `save_plans` (unipi, open loop) stores every plan in `out_dir`/plans-<split>.npz, which
+  policy "plans" with `dirs={"plans": out_dir}` executes again (`eval.stored_plans`).
 
   The models are restored from `workdir`/{planner,tsr,idm} (or `dirs`
-  overriding any of "data", "planner", "tsr", "idm"). Results go to `out_dir`
+  overriding any of "data", "planner", "tsr", "idm", and "plans"). Results go to `out_dir`
   (default `workdir`/eval_<policy>).
   """
   build = _builder(policy)
   paths = workdir_lib.paths(workdir, dirs)
   env = workdir_lib.env_from_dataset(paths[workdir_lib.DATA])
+  if save_plans:
+    if policy != "unipi" or options.execution.replan_every < default_num_actions(env, 1):
+      raise ValueError(f"save_plans with policy={policy!r}, replan_every="
+                       f"{options.execution.replan_every}: only open-loop unipi evaluations "
+                       "store their plans")
+    options = dataclasses.replace(options, float_plans=True)
+  if policy == PLANS:
+    stored_plans.check_matches(_plans_dir(paths), env, splits, episodes, seed)
   built = build(paths, env, options)
   settings = {"policy": policy, "env": type(env).__name__,
               "episode_length": env.config.episode_length,
@@ -277,7 +325,8 @@ def evaluate_workdir(workdir: str, options: Options = Options(), *, policy: str 
   return harness.evaluate(
       built.episode_fn, env, out_dir or os.path.join(workdir, f"eval_{policy}"),
       episodes=episodes, batch_size=batch_size, seed=seed, encode=built.encode, splits=splits,
-      settings=settings, max_videos=max_videos, title=built.title, concurrent=concurrent)
+      settings=settings, max_videos=max_videos, title=built.title, concurrent=concurrent,
+      save_plans=save_plans)
 
 
 def lower_workdir(workdir: str, options: Options = Options(), *, policy: str = "unipi",
@@ -317,9 +366,10 @@ def evaluate_tasks(workdir: str, options: Options = Options(), *, tasks, policy:
   report.md} with per-task success +- s.e. (OUT default `workdir`/eval_<policy>).
   """
   build = _builder(policy)
-  if policy == "replay":
-    raise ValueError("policy='replay' replays the demos of one task's dataset; expected one of "
-                     f"{tuple(p for p in POLICIES if p != 'replay')} for a task list")
+  if policy in ("replay", PLANS):
+    raise ValueError(f"policy={policy!r} replays the demos or stored plans of one task; expected "
+                     f"one of {tuple(p for p in POLICIES if p not in ('replay', PLANS))} for a "
+                     "task list")
   tasks = suites.resolve(tasks)
   if episodes < 1:
     raise ValueError(f"episodes={episodes}; expected >= 1")

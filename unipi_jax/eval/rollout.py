@@ -141,7 +141,8 @@ def _observe(env):
 
 
 def unipi_episodes(env, agent: UniPiAgent, params: dict, goal: jax.Array, keys: jax.Array,
-                   text: dict, tsr_text: dict, *, num_actions: int) -> Rollout:
+                   text: dict, tsr_text: dict, *, num_actions: int,
+                   float_plans: bool = False) -> Rollout:
   """B UniPi episodes; pure (jit it with env, agent and num_actions static).
 
   Args:
@@ -154,6 +155,8 @@ def unipi_episodes(env, agent: UniPiAgent, params: dict, goal: jax.Array, keys: 
     text, tsr_text: the instructions' tokens for the coarse and TSR models
       ({"text_ids", "text_mask"}, batch B; see `encode_goals`).
     num_actions: plan-level actions executed (x frame_stride control steps).
+    float_plans: `plans` as the sampler made them (float32 in [-1, 1], what the inverse
+      dynamics read) instead of uint8, to store them (`eval.stored_plans`).
   """
   states = jax.vmap(env.reset)(keys, goal)
   r_plan = jax.random.fold_in(keys[0], 1 << 20)
@@ -167,8 +170,8 @@ def unipi_episodes(env, agent: UniPiAgent, params: dict, goal: jax.Array, keys: 
                                      cfg=agent.execution)
   return Rollout(success=jax.vmap(env.success)(final), goal=goal,
                  frames=to_uint8(out["frames"]),
-                 plans=to_uint8(out["plans"]), controls=out["controls"],
-                 progress=final_progress(env, final))
+                 plans=out["plans"] if float_plans else to_uint8(out["plans"]),
+                 controls=out["controls"], progress=final_progress(env, final))
 
 
 def oracle_episodes(env, goal: jax.Array, keys: jax.Array, *, num_steps: int, frame_stride: int,
@@ -216,15 +219,30 @@ def idm_oracle_episodes(env, idm_apply: Callable, idm_params, goal: jax.Array, k
   stride = int(execution.frame_stride)
   ref = oracle_episodes(env, goal, keys, num_steps=num_actions * stride, frame_stride=stride,
                         oracle_action=oracle_action)
-  video = to_float(ref.frames)     # x0 = the same reset, rendered
+  return video_episodes(env, idm_apply, idm_params, goal, keys, to_float(ref.frames[:, 1:]),
+                        execution=execution)
+
+
+def video_episodes(env, idm_apply: Callable, idm_params, goal: jax.Array, keys: jax.Array,
+                   video: jax.Array, *, execution: policy_lib.ExecutionConfig) -> Rollout:
+  """B episodes executing a given video open loop, as UniPi executes its plan; pure.
+
+  From the reset `env.reset(key, goal)`, the inverse dynamics reads an action off
+  each pair of consecutive frames of (x0, video) and the T actions run through
+  the executor (`planning.policy.execute_actions`), exactly as an open-loop
+  UniPi episode executes its plan. `video`: float[B, T, H, W, 3] in [-1, 1] (the
+  oracle's rendered video for `idm_oracle_episodes`, a stored plan for
+  `eval.stored_plans`). `plans` holds the video as uint8, [B, 1, T, H, W, 3].
+  """
   states = jax.vmap(env.reset)(keys, goal)
-  actions = policy_lib.infer_actions(idm_apply, idm_params, video[:, 0], video[:, 1:])
+  x0 = _observe(env)(states)
+  actions = policy_lib.infer_actions(idm_apply, idm_params, x0, video)
   final, _, frames, controls = policy_lib.execute_actions(
       jax.vmap(env.step), states, jax.vmap(env.arm_qpos)(states), actions, execution,
       _observe(env))
-  frames = jnp.concatenate([video[:, :1], frames], axis=1)
+  frames = jnp.concatenate([x0[:, None], frames], axis=1)
   return Rollout(success=jax.vmap(env.success)(final), goal=goal,
-                 frames=to_uint8(frames), plans=ref.frames[:, None, 1:],
+                 frames=to_uint8(frames), plans=to_uint8(video)[:, None],
                  controls=controls, progress=final_progress(env, final))
 
 
