@@ -85,3 +85,33 @@ def test_sample_goals_stratified_and_seeded():
                                                         (1 / 3, 2 / 3)))
   with pytest.raises(ValueError, match="goals has shape"):
     rollout.sample_goals(np.zeros((0, 4)), 3, 0, np.zeros(0))
+
+
+def test_a_split_run_alone_draws_the_scenes_it_has_beside_the_others(env, tmp_path):
+  """`splits=("novel",)` evaluates the novel scenes of the seen-and-novel run of the same seed
+  (seed + 1000 for novel, `rollout.split_seed`), not the seen ones' seed."""
+  from unipi_jax.eval import harness
+  calls = []
+
+  def fake(goal, keys):
+    calls.append((np.asarray(goal), np.asarray(jax.random.key_data(keys))))
+    b = goal.shape[0]
+    return rollout.Rollout(success=np.zeros(b, bool), goal=np.asarray(goal),
+                           frames=np.zeros((b, 1, 2, 2, 3), np.uint8),
+                           plans=np.zeros((b, 0, 0, 2, 2, 3), np.uint8),
+                           controls=np.zeros((b, 4, 7), np.float32),
+                           progress=np.zeros((b, 0), bool))
+
+  def run(splits):
+    calls.clear()
+    harness.evaluate(fake, env, str(tmp_path), episodes=3, batch_size=3, seed=5, splits=splits,
+                     max_videos=0, bootstrap=0)
+    return list(calls)
+
+  both, novel, reversed_ = run(("seen", "novel")), run(("novel",)), run(("novel", "seen"))
+  for got in (novel[0], reversed_[0]):
+    np.testing.assert_array_equal(got[0], both[1][0])
+    np.testing.assert_array_equal(got[1], both[1][1])
+  np.testing.assert_array_equal(reversed_[1][1], both[0][1])
+  assert rollout.split_seed(5, "novel", 0) == 1005 and rollout.split_seed(5, None, 2) == 2005
+  np.testing.assert_array_equal(both[1][1], jax.random.key_data(rollout.episode_keys(1005, np.arange(3))))

@@ -82,7 +82,7 @@ def evaluate(episode_fn: Callable, env, out_dir: str, *, episodes: int,
       `instruction`, `check_goals`, `PROGRESS_STAGES`).
     out_dir: where to write.
     episodes, batch_size: episodes per split and scenes per jitted batch.
-    seed: seeds the instruction draw (split-specific offsets) and the rollouts.
+    seed: seeds the instruction draw and the rollouts (split i: `rollout.split_seed`).
     encode: host function goal [B, G] -> extra keyword arrays (instruction tokens).
     splits: which of the env's instruction splits to run (`env.goal_table` names; None is
       the env's own split, reported as "all").
@@ -104,7 +104,7 @@ def evaluate(episode_fn: Callable, env, out_dir: str, *, episodes: int,
   has_plans = True
   def one(i):
     return run_split(episode_fn, env, splits[i], episodes=episodes, batch_size=batch_size,
-                     seed=seed + 1000 * i, encode=encode)
+                     seed=rollout_lib.split_seed(seed, splits[i], i), encode=encode)
 
   splits = tuple(splits)
   stages = tuple(env.PROGRESS_STAGES if stages is None else stages)
@@ -116,7 +116,8 @@ def evaluate(episode_fn: Callable, env, out_dir: str, *, episodes: int,
   for split, (out, dt) in zip(splits, runs):
     name = "all" if split is None else split
     if save_plans:
-      out = _store_plans(out_dir, split, out, seed + 1000 * splits.index(split))
+      out = _store_plans(out_dir, split, out,
+                         rollout_lib.split_seed(seed, split, splits.index(split)))
     outcomes[name], kinds[name] = out.success, env.goal_kinds(out.goal)
     per_episode[name] = [{"instruction": env.instruction(g), "success": bool(s)}
                          for g, s in zip(out.goal, out.success)]

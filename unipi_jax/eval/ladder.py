@@ -100,8 +100,6 @@ def _run(fn, env, name, episodes, batch, seed):
   return rollout_lib.run_batches(fn, goals, batch, seed)
 
 
-def _split_seed(seed, i):
-  return seed + 1000 * i   # harness.evaluate's per-split seeds: the same scenes
 
 
 def sensitivity_table(rows: list, splits: Sequence[str]) -> str:
@@ -185,7 +183,7 @@ def rung_replay(workdir: str, *, episodes: int = 256, batch_size: int = 64, seed
   stages = tuple(getattr(env, "PROGRESS_STAGES", ()))
   success, breakdown, t0 = {}, {}, time.perf_counter()
   for i, name in enumerate(splits):
-    out = _run(fn, env, name, episodes, batch_size, _split_seed(seed, i))
+    out = _run(fn, env, name, episodes, batch_size, rollout_lib.split_seed(seed, name, i))
     success[name] = float(out.success.mean())
     if stages:
       breakdown[name] = progress_rates(out.progress, stages)
@@ -212,7 +210,7 @@ def rung_sensitivity(workdir: str, *, episodes: int = 256, batch_size: int = 64,
     pfn = with_perturbation(fn, p)
     success, breakdown = {}, {}
     for i, name in enumerate(splits):
-      out = _run(pfn, env, name, episodes, batch_size, _split_seed(seed, i))
+      out = _run(pfn, env, name, episodes, batch_size, rollout_lib.split_seed(seed, name, i))
       success[name] = float(out.success.mean())
       if out.progress.shape[1]:
         breakdown[name] = progress_rates(out.progress, env.PROGRESS_STAGES)
@@ -305,7 +303,7 @@ def rung_idm(workdir: str, *, episodes: int = 256, batch_size: int = 64, seed: i
       oracle_action=env.oracle_action)), (idm.params,))
   t0, per_split = time.perf_counter(), {}
   for i, name in enumerate(splits):
-    pred, demo = _run(fn, env, name, episodes, batch_size, _split_seed(seed, i))
+    pred, demo = _run(fn, env, name, episodes, batch_size, rollout_lib.split_seed(seed, name, i))
     per_split[name] = idm_metrics(pred, demo, label_steps(n, execution.frame_stride, offset),
                                   space)
   ev = policies.evaluate_workdir(
@@ -410,7 +408,7 @@ def rung_planner(workdir: str, *, episodes: int = 64, batch_size: int = 16, seed
       env, agent, p, goal, keys, text, tsr_text, oracle_action=env.oracle_action)), (params,))
   t0, per_split = time.perf_counter(), {}
   for i, name in enumerate(splits):
-    s = _split_seed(seed, i)
+    s = rollout_lib.split_seed(seed, name, i)
     goals = rollout_lib.draw_goals(env, name, episodes, s)
     plans, ref, x0, mask = rollout_lib.run_batches(fn, goals, batch_size, s, encode)
     per_split[name] = plan_quality(plans, ref, x0, mask)
@@ -548,7 +546,7 @@ def rung_choice(workdir: str, *, episodes: int = 64, batch_size: int = 16, seed:
   train_split = {tuple(g) for g in env.goal_table("seen").tolist()} if "seen" in splits else None
   t0, per_split = time.perf_counter(), {}
   for i, name in enumerate(splits):
-    s = _split_seed(seed, i)
+    s = rollout_lib.split_seed(seed, name, i)
     goals = rollout_lib.draw_goals(env, name, episodes, s)
     parts = []
     for j in range(0, episodes, batch_size):

@@ -107,6 +107,19 @@ def sample_goals(goals: np.ndarray, num: int, seed: int, kinds: np.ndarray,
   return drawn[rng.permutation(num)]
 
 
+# the instruction splits of Table 1: their scenes do not depend on which splits an evaluation runs
+NAMED_SPLITS = ("seen", "novel")
+
+
+def split_seed(seed: int, split, index: int) -> int:
+  """The seed of split `split`'s scenes in an evaluation of seed `seed`, where it is the
+  `index`-th split run: seed + 1000 k, k the split's place in `NAMED_SPLITS` ("seen" 0,
+  "novel" 1), so `splits=("novel",)` draws the novel scenes of the seen-and-novel run of the
+  same seed; any other split (None, an env's own) takes k = `index`."""
+  k = NAMED_SPLITS.index(split) if split in NAMED_SPLITS else int(index)
+  return int(seed) + 1000 * k
+
+
 def draw_goals(env, split, num: int, seed: int) -> np.ndarray:
   """`num` goals of the env's instruction split `split` (None: its config's), stratified by
   `env.goal_kinds` (`sample_goals`); checked by `env.check_goals`. Host."""

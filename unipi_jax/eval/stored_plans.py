@@ -125,7 +125,7 @@ def check_matches(directory: str, env, splits: Sequence[Optional[str]], episodes
                               "open loop with --save_plans first)")
     with np.load(p) as z:
       goal, keys = z["goal"], z["keys"]
-    split_seed = seed + 1000 * i             # harness.evaluate's seeding of split i
+    split_seed = rollout_lib.split_seed(seed, split, i)     # harness.evaluate's seeding
     drawn = rollout_lib.draw_goals(env, split, episodes, split_seed)
     want = key_data(rollout_lib.episode_keys(split_seed, np.arange(episodes)))
     if len(goal) != episodes or not np.array_equal(goal, drawn) or not np.array_equal(keys, want):
