@@ -37,6 +37,7 @@ def test_pooled_table_and_breakdowns_hand_counted(env):
                     "novel": [("place", 2), ("relation", 6)]})
   b = _run(env, 1, {"seen": [("place", 0), ("relation", 6), ("place", 6)],
                     "novel": [("relation", 0)]}, batch_size=8, backend="gpu")
+  a["settings"]["plans"], b["settings"]["plans"] = "runs/plans_s0", "runs/plans_s1"  # a seed's own
   p = pool.pool([a, b], env, names=["a", "b"], bootstrap=0)
   seen, novel = p["table"]["seen"], p["table"]["novel"]
   assert (seen["place"]["successes"], seen["place"]["episodes"]) == (2, 3)

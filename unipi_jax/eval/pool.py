@@ -5,8 +5,9 @@ more. Each run (`experiments.evaluate --seed S`) draws its own scenes, so runs o
 distinct seeds and identical settings pool into one table over all their episodes:
 the success table (split x kind, mean +- binomial and bootstrap s.e.), the failure
 breakdown per split and per kind, and the count per run. Runs whose settings differ
-in anything but the seed, the batch size and the backend are refused, naming the key,
-and so is a seed given twice (the same scenes counted twice).
+in anything but the seed (and the stored plans of a "plans" run), the batch size and
+the backend are refused, naming the key, and so is a seed given twice (the same
+scenes counted twice).
 """
 from __future__ import annotations
 
@@ -20,7 +21,9 @@ from unipi_jax.data import store
 from unipi_jax.eval import harness, metrics
 
 # settings that may differ between pooled runs: they do not change what is measured
-FREE_SETTINGS = ("seed", "batch_size", "backend")
+# what may differ between pooled runs: the seed (and with it the stored plans a "plans" run
+# executes, one folder a seed), the batch size and the backend
+FREE_SETTINGS = ("seed", "batch_size", "backend", "plans")
 
 
 def load(dirs: Sequence[str]) -> list:
