@@ -113,11 +113,10 @@ def evaluate(episode_fn: Callable, env, out_dir: str, *, episodes: int,
       runs = list(pool.map(one, range(len(splits))))
   else:
     runs = [one(i) for i in range(len(splits))]
-  for split, (out, dt) in zip(splits, runs):
+  for i, (split, (out, dt)) in enumerate(zip(splits, runs)):
     name = "all" if split is None else split
     if save_plans:
-      out = _store_plans(out_dir, split, out,
-                         rollout_lib.split_seed(seed, split, splits.index(split)))
+      out = _store_plans(out_dir, split, out, rollout_lib.split_seed(seed, split, i))
     outcomes[name], kinds[name] = out.success, env.goal_kinds(out.goal)
     per_episode[name] = [{"instruction": env.instruction(g), "success": bool(s)}
                          for g, s in zip(out.goal, out.success)]
