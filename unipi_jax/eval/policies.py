@@ -311,7 +311,8 @@ def evaluate_workdir(workdir: str, options: Options = Options(), *, policy: str 
   paths = workdir_lib.paths(workdir, dirs)
   env = workdir_lib.env_from_dataset(paths[workdir_lib.DATA])
   if save_plans:
-    if policy != "unipi" or options.execution.replan_every < default_num_actions(env, 1):
+    # an episode has at most episode_length plan actions: replanning no sooner is one plan
+    if policy != "unipi" or options.execution.replan_every < env.config.episode_length:
       raise ValueError(f"save_plans with policy={policy!r}, replan_every="
                        f"{options.execution.replan_every}: only open-loop unipi evaluations "
                        "store their plans")

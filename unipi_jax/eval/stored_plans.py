@@ -70,6 +70,15 @@ def write(directory: str, split: Optional[str], goal, keys, plans, num_actions: 
   return out
 
 
+def _existing(directory: str, split: Optional[str]) -> str:
+  """The plan file of `split`; FileNotFoundError naming it when there is none."""
+  p = path(directory, split)
+  if not os.path.exists(p):
+    raise FileNotFoundError(f"{p} not found: no stored plans of split {split!r} (evaluate "
+                            "open loop with --save_plans first)")
+  return p
+
+
 def key_data(keys) -> np.ndarray:
   """uint32[N, 2] of typed PRNG keys (or of their data, passed through)."""
   if isinstance(keys, jax.Array) and jnp.issubdtype(keys.dtype, jax.dtypes.prng_key):
@@ -92,10 +101,7 @@ def load(directory: str, splits: Optional[Sequence[Optional[str]]] = None) -> di
     splits = [n[len("plans-"):-len(".npz")] for n in names]
   parts = []
   for split in splits:
-    p = path(directory, split)
-    if not os.path.exists(p):
-      raise FileNotFoundError(f"{p} not found: no stored plans of split {split!r} (evaluate "
-                              "open loop with --save_plans first)")
+    p = _existing(directory, split)
     try:
       with np.load(p) as z:
         part = {k: z[k] for k in KEYS}
@@ -119,10 +125,7 @@ def check_matches(directory: str, env, splits: Sequence[Optional[str]], episodes
   """ValueError unless the evaluation (`splits`, `episodes`, `seed`, the harness's instruction
   draw and episode keys) runs exactly the stored episodes, naming the file; before any compile."""
   for i, split in enumerate(splits):
-    p = path(directory, split)
-    if not os.path.exists(p):
-      raise FileNotFoundError(f"{p} not found: no stored plans of split {split!r} (evaluate "
-                              "open loop with --save_plans first)")
+    p = _existing(directory, split)
     with np.load(p) as z:
       goal, keys = z["goal"], z["keys"]
     split_seed = rollout_lib.split_seed(seed, split, i)     # harness.evaluate's seeding
