@@ -1,6 +1,7 @@
 """Tables 1 and 3 end to end on a tiny config: every baseline trains (its loss falls) and runs
 through the harness, a row resumes, the no-hierarchy ablation trains no TSR, errors are clear."""
 import json
+import math
 import os
 
 import pytest
@@ -46,7 +47,7 @@ def test_every_baseline_trains_and_runs_through_the_harness(workdir):
     cells = [row["table"][s][k]["episodes"] for s in ("seen", "novel") for k in ("place", "relation")]
     assert cells == [1, 1, 1, 1]                  # 2 scenes per split, one of each kind
     losses = _losses(os.path.join(workdir, "table1", name, "policy"))
-    assert all(l == l for l in losses)          # finite (NaN != NaN)
+    assert all(math.isfinite(l) for l in losses), losses
     if name != "diffuser":   # a diffusion loss over 10 updates is too noisy to order; its
       assert losses[-1] < 0.9 * losses[0], (name, losses)  # fall: tests/training/test_baselines
     res = json.load(open(os.path.join(row["results"], "results.json")))

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from typing import Callable
+from typing import Callable, Optional
 
 import flax.struct
 import jax
@@ -308,7 +308,7 @@ class BoundJit:
 
 def run_batches(episode_fn: Callable, goals: np.ndarray, batch_size: int, seed: int,
                 encode: Callable = lambda g: {}, lower_only: bool = False,
-                progress: Callable = None) -> Rollout:
+                progress: Optional[Callable] = None) -> Rollout:
   """Runs `episode_fn(goal [B,G], keys [B], **encode(goal))` over all goals in batches of B.
 
   Episode i (the i-th goal) uses `episode_keys(seed, i)`. The last batch is
