@@ -82,6 +82,7 @@ def base_config(kind):
   c.optim.b2 = 0.999
   c.optim.eps = 1e-8
   c.optim.weight_decay = 0.0
+  c.optim.trainable = ""          # regex of parameter names to update ("": all; optim.make_optimizer)
   c.optim.ema_decay = 0.9999
   c.optim.ema_warmup = True       # decay min(ema_decay, (1+step)/(10+step)): see training.state
 

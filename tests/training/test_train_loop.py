@@ -105,3 +105,28 @@ def test_warm_start_from_exported_params(tmp_path, helpers):
   c.train.init_from = str(tmp_path / "nowhere")
   with pytest.raises(ValueError, match="nowhere.*holds no exported parameters"):
     train_and_evaluate(c, str(tmp_path / "d"), model=_model(helpers), episodes=data)
+
+
+def test_warm_start_fine_tunes_only_the_trainable_parameters(tmp_path, helpers):
+  """`optim.trainable`: a fine-tune from an export moves the matched parameters, no other."""
+  import ml_dtypes
+  from unipi_jax.eval import pretrained
+  from unipi_jax.training.optim import param_name
+  data = helpers.episodes()
+  first = train_and_evaluate(_cfg(helpers, 2), str(tmp_path / "a"), model=_model(helpers),
+                             episodes=data)
+  pretrained.write_params(str(tmp_path / "export"), first.ema_params, step=2)
+  names = [param_name(p) for p, _ in jax.tree_util.tree_flatten_with_path(first.ema_params)[0]]
+  head = sorted(n for n in names if n.endswith("/kernel"))[-1].rsplit("/", 1)[0]
+  c = _cfg(helpers, 5)
+  c.train.init_from = str(tmp_path / "export")
+  c.optim.warmup_steps = 0
+  c.optim.trainable = f"^{head}/"
+  tuned = train_and_evaluate(c, str(tmp_path / "b"), model=_model(helpers), episodes=data)
+  assert int(tuned.step) == 5
+  bf16 = lambda x: np.asarray(x).astype(ml_dtypes.bfloat16).astype(np.float32)
+  moved = {param_name(p): float(np.abs(np.asarray(a) - bf16(b)).max()) for (p, a), b in zip(
+      jax.tree_util.tree_flatten_with_path(tuned.params)[0], jax.tree.leaves(first.ema_params))}
+  assert all(v > 0 for n, v in moved.items() if n.startswith(head + "/")), moved
+  assert all(v == 0 for n, v in moved.items() if not n.startswith(head + "/")), moved
+  assert len(moved) > 2

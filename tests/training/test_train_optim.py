@@ -61,3 +61,27 @@ def test_ema_follows_params_with_warmup():
   # d = 0.1, 2/11, 3/12: ema = 0.9; 2/11*0.9 + 9/11*2 = 1.8; 0.25*1.8 + 0.75*3 = 2.7
   np.testing.assert_allclose(float(state.ema_params["w"]), 2.7, rtol=1e-6)
   np.testing.assert_allclose(float(state.params["w"]), 3.0)
+
+
+def test_trainable_updates_only_the_matched_parameters_and_clips_over_them(helpers):
+  c = helpers.idm_cfg()
+  c.optim.lr, c.optim.warmup_steps, c.optim.b1 = 1e-3, 0, 0.9
+  c.optim.trainable = "^mlp_out/"
+  tx = make_optimizer(c)
+  params = {"trunk": {"kernel": jnp.zeros(2)}, "mlp_out": {"kernel": jnp.zeros(2)}}
+  grads = {"trunk": {"kernel": jnp.array([30.0, 40.0])}, "mlp_out": {"kernel": jnp.array([3.0, 4.0])}}
+  updates, state = tx.update(grads, tx.init(params), params)
+  np.testing.assert_array_equal(updates["trunk"]["kernel"], [0.0, 0.0])
+  # the norm is the trained gradient's alone (5, not sqrt(2525)): clipped to [0.6, 0.8], and
+  # Adam's first step is -lr * sign(g)
+  np.testing.assert_allclose(updates["mlp_out"]["kernel"], [-1e-3, -1e-3], rtol=1e-4)
+  adam_state = state.inner_states["train"].inner_state[1][0]
+  np.testing.assert_allclose(adam_state.mu["mlp_out"]["kernel"], [0.06, 0.08], rtol=1e-6)
+
+
+def test_trainable_matching_nothing_is_refused_with_the_names(helpers):
+  c = helpers.idm_cfg()
+  c.optim.trainable = "^head/"
+  tx = make_optimizer(c)
+  with pytest.raises(ValueError, match=r"optim.trainable='\^head/' matches no parameter.*mlp_out/kernel"):
+    tx.init({"trunk": {"kernel": jnp.zeros(2)}, "mlp_out": {"kernel": jnp.zeros(2)}})

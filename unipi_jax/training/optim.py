@@ -1,4 +1,7 @@
 """Optimizer: Adam with linear warm-up and global-norm clipping (paper A.1, A.2)."""
+import re
+
+import jax
 import optax
 
 
@@ -26,8 +29,36 @@ def lr_schedule(config):
   return optax.join_schedules([warm, after], [o.warmup_steps])
 
 
+def param_name(path) -> str:
+  """'/'-joined names of a parameter's tree path ("mlp_out/kernel")."""
+  return "/".join(str(getattr(k, "key", getattr(k, "name", getattr(k, "idx", k)))) for k in path)
+
+
+def trainable_labels(pattern: str):
+  """params -> the same tree of "train" / "frozen" labels: "train" where `pattern` (a regular
+  expression) is found in the parameter's name (`param_name`). Raises ValueError, naming
+  the pattern and some of the names, when it matches none or every parameter."""
+  regex = re.compile(pattern)
+
+  def labels(params):
+    named = jax.tree_util.tree_map_with_path(lambda path, _: param_name(path), params)
+    names = jax.tree.leaves(named)
+    hits = [n for n in names if regex.search(n)]
+    if not hits:
+      raise ValueError(f"optim.trainable={pattern!r} matches no parameter; the names are like "
+                       f"{names[:4]} ... {names[-2:]}")
+    return jax.tree.map(lambda n: "train" if regex.search(n) else "frozen", named)
+  return labels
+
+
 def make_optimizer(config):
-  """`clip_by_global_norm(grad_clip)` then Adam(W) on the schedule above."""
+  """`clip_by_global_norm(grad_clip)` then Adam(W) on the schedule above.
+
+  `optim.trainable` (a regular expression; "" trains every parameter) restricts the
+  updates to the parameters whose names (`param_name`, e.g. "mlp_out/kernel") it matches;
+  the others keep their values (a fine-tune of a head on a trained trunk). The clipping
+  norm is over the trained parameters' gradients.
+  """
   o = config.optim
   schedule = lr_schedule(config)
   if o.weight_decay:
@@ -36,4 +67,9 @@ def make_optimizer(config):
     opt = optax.adam(schedule, b1=o.b1, b2=o.b2, eps=o.eps)
   chain = [opt] if o.grad_clip is None or o.grad_clip <= 0 else [
       optax.clip_by_global_norm(o.grad_clip), opt]
-  return optax.chain(*chain)
+  tx = optax.chain(*chain)
+  pattern = o.get("trainable", "")
+  if not pattern:
+    return tx
+  return optax.multi_transform({"train": tx, "frozen": optax.set_to_zero()},
+                               trainable_labels(pattern))
