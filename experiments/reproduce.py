@@ -187,7 +187,8 @@ def redraw_config(c, data_dir, init_from, base_step):
   config.train.batch_size = int(r.batch_size)
   config.train.checkpoint_every = max(1, min(int(config.train.checkpoint_every), int(r.steps)))
   config.train.sample_every = 0
-  config.optim.warmup_steps = 0
+  config.optim.lr = float(r.lr)
+  config.optim.warmup_steps = int(r.warmup_steps)
   config.optim.ema_decay = float(r.ema_decay)
   config.data.holdout = int(r.holdout)
   config.idm.num_episodes = 0
@@ -569,6 +570,9 @@ def check_redraw(c):
   if int(r.seed) == int(c.data.seed):
     raise ValueError(f"redraw.seed={r.seed} is data.seed: the redrawn demos would be scenes the "
                      "planner trained on; expected another seed")
+  if float(r.lr) <= 0 or not isinstance(r.warmup_steps, int) or r.warmup_steps < 0:
+    raise ValueError(f"redraw.lr={r.lr!r}, redraw.warmup_steps={r.warmup_steps!r}; expected "
+                     "lr > 0 and an int warmup_steps >= 0")
   if not 0.0 <= float(r.ema_decay) < 1.0 or float(r.reserve_s) < 0:
     raise ValueError(f"redraw.ema_decay={r.ema_decay!r}, redraw.reserve_s={r.reserve_s!r}; "
                      "expected 0 <= ema_decay < 1 and reserve_s >= 0")

@@ -93,8 +93,11 @@ def _redrawn(c):
   Its geometry is the main job's (pairs 4 steps apart, the action 3 steps in); it starts
   from the shipped parameters at their step, so num_steps counts from there. Batch 16
   (a training step of this 128-channel, full-resolution network costs about 10 GFLOP an
-  example, so a 2-core CPU runs 300 updates in minutes, not hours), the gpu run's lr,
-  an EMA short enough to follow 300 updates, and 32 redrawn demos held out.
+  example, so a 2-core CPU runs 300 updates in minutes, not hours), lr 1e-4 after 50
+  warm-up updates, an EMA short enough to follow 300 updates, and 32 redrawn demos held out.
+  The gpu run's lr 3e-4 without warm-up (fresh Adam moments on a trained network) moved the
+  tool tip further (2.6-2.8 cm against 2.1 on held-out demos) and solved fewer of the same
+  stored plans (BUILD.md section 5, "A gentler IDM fine-tune").
   """
   c.model.name = "gpu"
   c.idm.frame_gap = 4
@@ -105,7 +108,7 @@ def _redrawn(c):
   c.train.checkpoint_every = 100
   c.train.sample_every = 0
   c.train.log_every = 25
-  c.optim.lr = 3e-4
-  c.optim.warmup_steps = 0
+  c.optim.lr = 1e-4
+  c.optim.warmup_steps = 50
   c.optim.ema_decay = 0.98
   c.data.holdout = 32

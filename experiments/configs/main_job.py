@@ -78,15 +78,16 @@ def redraw_config():
   (seed `seed`, which must differ from data.seed: the planner has not seen these scenes) are
   redrawn by the trained planner from the noise levels `t_start` (0 keeps a demo as rendered),
   with the evaluation's sampling, and the trained IDM is fine-tuned on them for `steps`
-  updates of batch `batch_size` (lr idm.optim.lr, EMA `ema_decay`, the last `holdout` demos
-  held out) into DIR/idm_redrawn, which the evaluation then uses. The IDM trained on rendered
+  updates of batch `batch_size` (lr `lr` after `warmup_steps` warm-up updates, EMA
+  `ema_decay`, the last `holdout` demos held out) into DIR/idm_redrawn, which the evaluation then uses. The IDM trained on rendered
   frames misreads the planner's blurred release (BUILD.md section 5, "The IDM on the
   planner's frames"). With --time_budget and --evaluate_paused, training stops `reserve_s`
   seconds earlier to leave this stage its time (without --evaluate_paused the stage gets what
   training leaves, and a later command continues it)."""
   return ml_collections.ConfigDict(dict(
       episodes=0, seed=11, t_start="0,0.3,0.5,0.7", batch=16, episodes_per_shard=1024,
-      steps=300, batch_size=16, ema_decay=0.98, holdout=0, reserve_s=0.0))
+      steps=300, batch_size=16, lr=1e-4, warmup_steps=50, ema_decay=0.98, holdout=0,
+      reserve_s=0.0))
 
 
 def _redraw_gpu(c):

@@ -141,6 +141,8 @@ def test_the_redraw_stage_runs_as_a_stage_process():
     ("redraw.seed=0", "redraw.seed=0 is data.seed"),
     ("redraw.holdout=4", "redraw.holdout=4"),
     ("redraw.steps=0", "redraw.steps=0"),
+    ("redraw.lr=0.0", "redraw.lr=0.0"),
+    ("redraw.warmup_steps=-1", "redraw.warmup_steps=-1"),
     ("redraw.t_start=0", "at least one of them above 0"),
     ("eval.use_tsr=false", "eval.use_tsr=False"),
 ])
