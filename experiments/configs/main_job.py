@@ -79,9 +79,9 @@ def redraw_config():
   redrawn by the trained planner from the noise levels `t_start` (0 keeps a demo as rendered),
   with the evaluation's sampling, and the trained IDM is fine-tuned on them for `steps`
   updates of batch `batch_size` (lr `lr` after `warmup_steps` warm-up updates, EMA
-  `ema_decay`, the last `holdout` demos held out) into DIR/idm_redrawn, which the evaluation then uses. The IDM trained on rendered
-  frames misreads the planner's blurred release (BUILD.md section 5, "The IDM on the
-  planner's frames"). With --time_budget and --evaluate_paused, training stops `reserve_s`
+  `ema_decay`, the last `holdout` demos held out) into DIR/idm_redrawn, which the evaluation
+  then uses. The IDM trained on rendered frames misreads the planner's blurred release
+  (BUILD.md section 5, "The IDM on the planner's frames"). With --time_budget and --evaluate_paused, training stops `reserve_s`
   seconds earlier to leave this stage its time (without --evaluate_paused the stage gets what
   training leaves, and a later command continues it)."""
   return ml_collections.ConfigDict(dict(

@@ -85,3 +85,6 @@ def test_trainable_matching_nothing_is_refused_with_the_names(helpers):
   tx = make_optimizer(c)
   with pytest.raises(ValueError, match=r"optim.trainable='\^head/' matches no parameter.*mlp_out/kernel"):
     tx.init({"trunk": {"kernel": jnp.zeros(2)}, "mlp_out": {"kernel": jnp.zeros(2)}})
+  c.optim.trainable = "mlp_out/(kernel"
+  with pytest.raises(ValueError, match=r"optim.trainable='mlp_out/\(kernel' is not a regular"):
+    make_optimizer(c)

@@ -36,9 +36,13 @@ def param_name(path) -> str:
 
 def trainable_labels(pattern: str):
   """params -> the same tree of "train" / "frozen" labels: "train" where `pattern` (a regular
-  expression) is found in the parameter's name (`param_name`). Raises ValueError, naming
-  the pattern and some of the names, when it matches none or every parameter."""
-  regex = re.compile(pattern)
+  expression) is found in the parameter's name (`param_name`). Raises ValueError naming the
+  pattern when it is not a regular expression, and with some of the names when it matches
+  no parameter."""
+  try:
+    regex = re.compile(pattern)
+  except re.error as e:
+    raise ValueError(f"optim.trainable={pattern!r} is not a regular expression: {e}") from None
 
   def labels(params):
     named = jax.tree_util.tree_map_with_path(lambda path, _: param_name(path), params)
