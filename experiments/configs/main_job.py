@@ -81,9 +81,10 @@ def redraw_config():
   updates of batch `batch_size` (lr `lr` after `warmup_steps` warm-up updates, EMA
   `ema_decay`, the last `holdout` demos held out) into DIR/idm_redrawn, which the evaluation
   then uses. The IDM trained on rendered frames misreads the planner's blurred release
-  (BUILD.md section 5, "The IDM on the planner's frames"). With --time_budget and --evaluate_paused, training stops `reserve_s`
-  seconds earlier to leave this stage its time (without --evaluate_paused the stage gets what
-  training leaves, and a later command continues it)."""
+  (BUILD.md section 5, "The IDM on the planner's frames"). With --time_budget and
+  --evaluate_paused, training stops `reserve_s` seconds earlier to leave this stage its time
+  (without --evaluate_paused the stage gets what training leaves, and a later command
+  continues it)."""
   return ml_collections.ConfigDict(dict(
       episodes=0, seed=11, t_start="0,0.3,0.5,0.7", batch=16, episodes_per_shard=1024,
       steps=300, batch_size=16, lr=1e-4, warmup_steps=50, ema_decay=0.98, holdout=0,

@@ -111,7 +111,7 @@ def test_warm_start_fine_tunes_only_the_trainable_parameters(tmp_path, helpers):
   """`optim.trainable`: a fine-tune from an export moves the matched parameters, no other."""
   import ml_dtypes
   from unipi_jax.eval import pretrained
-  from unipi_jax.training.optim import param_name
+  from unipi_jax.params import param_name
   data = helpers.episodes()
   first = train_and_evaluate(_cfg(helpers, 2), str(tmp_path / "a"), model=_model(helpers),
                              episodes=data)

@@ -33,6 +33,7 @@ import ml_dtypes
 import numpy as np
 
 from unipi_jax import atomic
+from unipi_jax.params import param_name
 
 INDEX_FILE = "params.json"
 PROVENANCE_FILE = "PROVENANCE.json"
@@ -56,15 +57,11 @@ def is_exported(folder: str) -> bool:
   return os.path.exists(os.path.join(folder, INDEX_FILE))
 
 
-def _path_key(path):
-  return "/".join(str(getattr(p, "key", p)) for p in path)
-
-
 def like(flat: dict, expected, put=lambda a, s: a):
   """The pytree of `expected` with each leaf taken from `flat` by its "a/b/c" path.
 
   `put(array, expected_leaf)` converts each array (e.g. dtype and device)."""
-  return jax.tree_util.tree_map_with_path(lambda p, s: put(flat[_path_key(p)], s), expected)
+  return jax.tree_util.tree_map_with_path(lambda p, s: put(flat[param_name(p)], s), expected)
 
 
 def _encode(x, dtype):
@@ -97,7 +94,8 @@ def write_params(folder: str, params, *, step: int, dtype: str = "bfloat16",
   if dtype not in DTYPES:
     raise ValueError(f"dtype={dtype!r}; expected one of {DTYPES}")
   os.makedirs(folder, exist_ok=True)
-  flat = {_path_key(p): _encode(v, dtype) for p, v in jax.tree_util.tree_flatten_with_path(params)[0]}
+  leaves = jax.tree_util.tree_flatten_with_path(params)[0]
+  flat = {param_name(p): _encode(v, dtype) for p, v in leaves}
   groups, current, size = [], {}, 0
   for k, (arr, _) in flat.items():
     if arr.nbytes > max_file_bytes:
@@ -161,7 +159,7 @@ def read_params(folder: str, expected=None):
                        f"wrong shape")
     flat[k] = _decode(arr, meta["dtype"])
   if expected is not None:
-    want = {_path_key(p): tuple(v.shape)
+    want = {param_name(p): tuple(v.shape)
             for p, v in jax.tree_util.tree_flatten_with_path(expected)[0]}
     got = {k: tuple(v.shape) for k, v in flat.items()}
     if want != got:

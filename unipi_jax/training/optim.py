@@ -4,6 +4,8 @@ import re
 import jax
 import optax
 
+from unipi_jax.params import param_name
+
 
 def lr_schedule(config):
   """Learning rate per step: linear warm-up from 0 to `lr`, then constant or cosine.
@@ -27,11 +29,6 @@ def lr_schedule(config):
   if o.warmup_steps == 0:
     return after
   return optax.join_schedules([warm, after], [o.warmup_steps])
-
-
-def param_name(path) -> str:
-  """'/'-joined names of a parameter's tree path ("mlp_out/kernel")."""
-  return "/".join(str(getattr(k, "key", getattr(k, "name", getattr(k, "idx", k)))) for k in path)
 
 
 def trainable_labels(pattern: str):
@@ -59,8 +56,9 @@ def make_optimizer(config):
   """`clip_by_global_norm(grad_clip)` then Adam(W) on the schedule above.
 
   `optim.trainable` (a regular expression; "" trains every parameter) restricts the
-  updates to the parameters whose names (`param_name`, e.g. "mlp_out/kernel") it matches;
-  the others keep their values (a fine-tune of a head on a trained trunk). The clipping
+  updates to the parameters whose names it matches (`unipi_jax.params.param_name`, the
+  keys of an export's params.json, e.g. "mlp_out/kernel"); the others keep their values
+  (a fine-tune of a head on a trained trunk). The clipping
   norm is over the trained parameters' gradients.
   """
   o = config.optim
