@@ -97,8 +97,15 @@ def test_warm_start_from_exported_params(tmp_path, helpers):
                same.params, first.ema_params)
   c = _cfg(helpers, 4)
   c.train.init_from = str(tmp_path / "export")
+  c.train.log_every = 1
+  c.optim.lr, c.optim.warmup_steps = 1e-3, 8
   more = train_and_evaluate(c, str(tmp_path / "c"), model=_model(helpers), episodes=data)
   assert int(more.step) == 4
+  # fresh optimizer moments and count: the updates at steps 2 and 3 are the warm-up's first two,
+  # at lr 1e-3 * 0/8 and 1e-3 * 1/8, and the log says so (not the schedule at steps 2 and 3)
+  logged = [json.loads(l) for l in open(tmp_path / "c" / "metrics.jsonl")]
+  assert [m["step"] for m in logged] == [3, 4]
+  np.testing.assert_allclose([m["lr"] for m in logged], [0.0, 1.25e-4], atol=1e-9)
   moved = jax.tree.leaves(jax.tree.map(lambda a, b: float(np.abs(np.asarray(a) - bf16(b)).max()),
                                        more.params, first.ema_params))
   assert max(moved) > 0

@@ -1,6 +1,8 @@
 """Warm-up schedule and clipping, hand-checked."""
+import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 from unipi_jax.training.optim import make_optimizer, lr_schedule
@@ -88,3 +90,21 @@ def test_trainable_matching_nothing_is_refused_with_the_names(helpers):
   c.optim.trainable = "mlp_out/(kernel"
   with pytest.raises(ValueError, match=r"optim.trainable='mlp_out/\(kernel' is not a regular"):
     make_optimizer(c)
+
+
+@pytest.mark.parametrize("trainable", ["", "^w$"])
+def test_schedule_count_is_the_optimizer_count_not_the_train_step(helpers, trainable):
+  """After a warm start the train step is the export's, the optimizer count is fresh: the
+  applied (and logged) learning rate is the warm-up's."""
+  from unipi_jax.training.optim import schedule_count
+  c = helpers.idm_cfg()
+  c.optim.lr, c.optim.warmup_steps, c.optim.trainable = 1e-3, 4, trainable
+  tx, lr = make_optimizer(c), lr_schedule(c)
+  params = {"w": jnp.zeros(2), "b": jnp.zeros(1)}
+  state = tx.init(params)
+  for _ in range(3):
+    _, state = tx.update(jax.tree.map(jnp.ones_like, params), state, params)
+  count = schedule_count(state, default=6000)
+  assert int(count) == 3
+  np.testing.assert_allclose(float(lr(count)), 0.75e-3, rtol=1e-6)    # 1e-3 * 3 / 4
+  assert schedule_count(optax.sgd(0.1).init(params), default=7) == 7   # no schedule: the step

@@ -31,6 +31,20 @@ def lr_schedule(config):
   return optax.join_schedules([warm, after], [o.warmup_steps])
 
 
+def schedule_count(opt_state, default):
+  """The update count that the optimizer's learning-rate schedule reads: the count of the
+  first `ScaleByScheduleState` in `opt_state`, else `default` (the train state's step).
+
+  After a warm start (`train.init_from`) the optimizer state is fresh, so this count starts
+  at 0 while the train state's step is the export's; the applied learning rate (warm-up
+  included) follows this count.
+  """
+  found = [s for s in jax.tree.leaves(
+      opt_state, is_leaf=lambda x: isinstance(x, optax.ScaleByScheduleState))
+      if isinstance(s, optax.ScaleByScheduleState)]
+  return found[0].count if found else default
+
+
 def trainable_labels(pattern: str):
   """params -> the same tree of "train" / "frozen" labels: "train" where `pattern` (a regular
   expression) is found in the parameter's name (`param_name`). Raises ValueError naming the

@@ -20,6 +20,7 @@ from unipi_jax.models import to_float
 from unipi_jax.planning import actions as actions_lib
 from unipi_jax.training import augment as augment_lib
 from unipi_jax.training import baselines, batches
+from unipi_jax.training.optim import schedule_count
 from unipi_jax.training.state import ema_decay_at, step_rng
 
 
@@ -125,7 +126,7 @@ def make_train_step(config, model, lr_schedule):
     decay = ema_decay_at(state.step, config.optim.ema_decay, config.optim.ema_warmup)
     new_state = state.apply_gradients(grads, ema_decay=decay)
     metrics = {"loss": value, "grad_norm": optax.tree.norm(grads),
-               "lr": lr_schedule(state.step), **aux}
+               "lr": lr_schedule(schedule_count(state.opt_state, state.step)), **aux}
     return new_state, metrics
   return train_step
 
