@@ -48,7 +48,7 @@ class Env:
 
   def run(self, module, *args, timeout=900):
     return subprocess.run([sys.executable, "-m", module, *args], cwd=REPO, env=self.env,
-                          capture_output=True, text=True, timeout=timeout)
+                          capture_output=True, text=True, timeout=timeout, check=False)
 
 
 def _gen_args(e, out, seed=0, extra=()):

@@ -148,7 +148,7 @@ def test_parity_with_mujoco(env):
     with mujoco.Renderer(model, h, w) as mr:
       _, seg_ref, depth_ref = _mujoco_views(mr, d, "front", with_rgb=False)
     r = render.make_renderer(model, render.RenderConfig(height=h, width=w, camera="front"))
-    out = jax.jit(lambda p, m, c: render.render(r, p, m, c))(
+    out = jax.jit(lambda p, m, c, r=r: render.render(r, p, m, c))(
         d.geom_xpos.astype(np.float32), d.geom_xmat.astype(np.float32), rgba)
     seg, seg_ref = _owner_ids(env, np.asarray(out.seg)), _owner_ids(env, seg_ref)
     bodies = [g[0] for g in list(env.scene.block_geoms) + list(env.scene.marker_geoms)]

@@ -169,7 +169,7 @@ def _parity(model, states, h, w, camera, shadows=True, with_rgb=True):
   out = jax.tree.map(np.asarray, jax.jit(jax.vmap(
       lambda p, m, c: render.render(renderer, p, m, c)))(pos, mat, rgba))
   worst = {}
-  for k, (rgb_ref, seg_ref, depth_ref) in enumerate(ref):
+  for k, (_, seg_ref, depth_ref) in enumerate(ref):
     seg = out.seg[k]
     for g in np.unique(seg_ref[seg_ref >= 0]):
       a, b = seg_ref == g, seg == g

@@ -16,7 +16,8 @@ IDM = os.path.join(REPO, "experiments", "configs", "idm.py")
 def _run(*args, debug=False):
   cmd = [sys.executable, "-m", *args] + (["--debug"] if debug else [])
   env = dict(os.environ, JAX_PLATFORMS="cpu")
-  return subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+  return subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=300,
+                        check=False)
 
 
 def _one_line_error(out, *needles):

@@ -199,7 +199,7 @@ def test_importing_the_package_leaves_the_accelerator_alone():
           "assert not xb._backends, 'a backend was initialised at import'\n")
   env = dict(os.environ)
   env.pop("XLA_PYTHON_CLIENT_PREALLOCATE", None)
-  r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+  r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=False,
                      cwd=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
   assert r.returncode == 0, r.stderr[-2000:]
 

@@ -28,7 +28,7 @@ def workdir(tiny_tasks, tmp_path_factory):
 def test_rows_train_on_the_mixed_data_and_report_per_test_task(workdir):
   rows = json.load(open(os.path.join(workdir, "table2.json")))
   assert list(rows) == ["image_bc", "unipi"]
-  for name, row in rows.items():
+  for row in rows.values():
     cell = row["tasks"]["tiny_turn_test"]
     assert cell["episodes"] == 2 and cell["stderr"] is not None
   assert rows["image_bc"]["updates"] == 4

@@ -48,7 +48,7 @@ def test_cli_trains_and_resumes_idm(tmp_path, helpers):
              JAX_COMPILATION_CACHE_DIR=jax.config.jax_compilation_cache_dir or "",
              JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="1")
   out = subprocess.run(cmd + ["--config.train.num_steps=2"], cwd=REPO, env=env,
-                       capture_output=True, text=True, timeout=600)
+                       capture_output=True, text=True, timeout=600, check=False)
   assert out.returncode == 0, out.stderr[-3000:]
   assert sorted(os.listdir(work / "checkpoints")) == ["2"]
   # the same workdir with another learning rate is refused (before any data is read)

@@ -68,8 +68,8 @@ def render_scenes(env, scenes, seed=0, batch=64, arm_over_workspace=False):
       k = np.concatenate([k, np.repeat(k[-1:], batch - len(k), 0)])
     st, out = fn(k)
     n = min(batch, scenes - i)
-    states.append(jax.tree.map(lambda a: np.asarray(a)[:n], st))
-    outs.append(jax.tree.map(lambda a: np.asarray(a)[:n], out))
+    states.append(jax.tree.map(lambda a, n=n: np.asarray(a)[:n], st))
+    outs.append(jax.tree.map(lambda a, n=n: np.asarray(a)[:n], out))
   cat = lambda *xs: np.concatenate(xs)
   return jax.tree.map(cat, *states), jax.tree.map(cat, *outs)
 

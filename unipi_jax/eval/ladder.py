@@ -557,13 +557,14 @@ def rung_choice(workdir: str, *, episodes: int = 64, batch_size: int = 16, seed:
       k = alt.shape[1]
       rows = np.where(valid[..., None], alt, g[:, None]).transpose(1, 0, 2)  # [K, B, G]
       enc = encode(rows.reshape(-1, rows.shape[-1]))
-      shaped = jax.tree.map(lambda a: jnp.asarray(a).reshape((k, batch_size) + a.shape[1:]), enc)
+      shaped = jax.tree.map(lambda a, k=k: jnp.asarray(a).reshape((k, batch_size) + a.shape[1:]),
+                            enc)
       chosen = np.asarray(probe(params, jnp.asarray(g), keys, shaped["text"], shaped["tsr_text"]))
       own = np.array([int(np.flatnonzero((alt[b] == g[b]).all(1))[0]) for b in range(len(g))])
       seen = np.array([[tuple(r) in train_split if train_split is not None else False
                         for r in alt[b].tolist()] for b in range(len(g))])
       parts.append((chosen.T, valid, own, seen))
-    keep = lambda a: np.concatenate([p[a] for p in parts])[:episodes]
+    keep = lambda a, parts=parts: np.concatenate([p[a] for p in parts])[:episodes]
     per_split[name] = choice_metrics(keep(0), keep(1), keep(2), keep(3))
     if execute:
       out = rollout_lib.run_batches(built.episode_fn, goals, batch_size, s, encode)
