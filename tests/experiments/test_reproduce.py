@@ -89,6 +89,29 @@ def test_idm_oracle_policy_lowers_from_the_workdir(workdir):
 
 
 @pytest.mark.slow
+def test_choice_rung_on_the_workdir(workdir):
+  """The ladder's choice rung end to end (plans for every alternative, then the evaluation's
+  own episodes, classified by the alternative their plan visited), on 2 scenes."""
+  from unipi_jax.eval import ladder
+  from unipi_jax.planning import SampleConfig
+  row = ladder.rung_choice(workdir, episodes=2, batch_size=2, splits=("seen",),
+                           coarse_sampling=SampleConfig(1.0, "ddim", 2),
+                           tsr_sampling=SampleConfig(0.0, "ddim", 2))
+  m = row["metrics"]["seen"]
+  assert m["scenes"] == 2 and m["chance"] == 0.5    # 2 bowls: two alternatives a scene
+  assert 0.0 <= m["own"] <= 1.0 and 2 <= m["plans"] <= 4
+  e = m["executed"]
+  assert e["followed"]["episodes"] + e["not_followed"]["episodes"] == 2
+  assert 0.0 <= e["success"] <= 1.0
+  with open(os.path.join(workdir, "ladder", "choice.json")) as f:
+    assert json.load(f)["line"].startswith("plans visit the bowl the instruction names")
+  from unipi_jax.planning import ExecutionConfig
+  with pytest.raises(ValueError, match="replan_every=5: the choice rung"):
+    ladder.rung_choice(workdir, episodes=2, batch_size=2, splits=("seen",),
+                       execution=ExecutionConfig(replan_every=5))
+
+
+@pytest.mark.slow
 def test_evaluate_cli_on_the_workdir(workdir, capsys):
   out = os.path.join(workdir, "eval_cli")
   results = evaluate.main(["--workdir", workdir, "--episodes", "2", "--batch", "2",
