@@ -93,7 +93,7 @@ def test_choice_rung_on_the_workdir(workdir):
   """The ladder's choice rung end to end (plans for every alternative, then the evaluation's
   own episodes, classified by the alternative their plan visited), on 2 scenes."""
   from unipi_jax.eval import ladder
-  from unipi_jax.planning import SampleConfig
+  from unipi_jax.planning import ExecutionConfig, SampleConfig
   row = ladder.rung_choice(workdir, episodes=2, batch_size=2, splits=("seen",),
                            coarse_sampling=SampleConfig(1.0, "ddim", 2),
                            tsr_sampling=SampleConfig(0.0, "ddim", 2))
@@ -105,7 +105,6 @@ def test_choice_rung_on_the_workdir(workdir):
   assert 0.0 <= e["success"] <= 1.0
   with open(os.path.join(workdir, "ladder", "choice.json")) as f:
     assert json.load(f)["line"].startswith("plans visit the bowl the instruction names")
-  from unipi_jax.planning import ExecutionConfig
   with pytest.raises(ValueError, match="replan_every=5: the choice rung"):
     ladder.rung_choice(workdir, episodes=2, batch_size=2, splits=("seen",),
                        execution=ExecutionConfig(replan_every=5))
@@ -222,8 +221,9 @@ def test_importing_the_package_leaves_the_accelerator_alone():
           "assert not xb._backends, 'a backend was initialised at import'\n")
   env = dict(os.environ)
   env.pop("XLA_PYTHON_CLIENT_PREALLOCATE", None)
-  r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=False,
-                     cwd=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
+  repo = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+  r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                     check=False, cwd=repo)
   assert r.returncode == 0, r.stderr[-2000:]
 
 

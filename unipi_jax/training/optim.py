@@ -72,8 +72,8 @@ def make_optimizer(config):
   `optim.trainable` (a regular expression; "" trains every parameter) restricts the
   updates to the parameters whose names it matches (`unipi_jax.params.param_name`, the
   keys of an export's params.json, e.g. "mlp_out/kernel"); the others keep their values
-  (a fine-tune of a head on a trained trunk). The clipping
-  norm is over the trained parameters' gradients.
+  (a fine-tune of a head on a trained trunk). The clipping norm is over the trained
+  parameters' gradients.
   """
   o = config.optim
   schedule = lr_schedule(config)
