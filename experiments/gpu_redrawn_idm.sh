@@ -27,7 +27,8 @@ GEN_BATCH=${GEN_BATCH:-512}; REDRAW_BATCH=${REDRAW_BATCH:-256}; FT_BATCH=${FT_BA
 EVAL_BATCH=${EVAL_BATCH:-100}
 # PIPELINE=0 skips stages 1-5; EVALS lists the evaluations IDM:THRESHOLD in order, IDM one of
 # redrawn (the fine-tune), shipped, other (OTHER_IDM, an IDM folder), closed (the shipped
-# IDM, replanning every 5 plan actions, on the first half of the scenes)
+# IDM, replanning every 5 plan actions, on the first half of the scenes), gW (the shipped IDM,
+# the planner sampled at coarse guidance W instead of 1, on the same scenes)
 PIPELINE=${PIPELINE:-1}; EVALS=${EVALS:-redrawn:0.5 redrawn:0.98 shipped:0.98 shipped:0.5}
 OTHER_IDM=${OTHER_IDM:-}
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" "$ROOT/logs"
@@ -94,6 +95,7 @@ for spec in $EVALS; do
     redrawn) args="--idm_dir $ROOT/idm_export"; [ -e "$ROOT/idm_export/params.json" ] || continue ;;
     other) args="--idm_dir $OTHER_IDM" ;;
     closed) args="--replan_every 5 --episodes $(( EVAL_EPISODES / 2 ))" ;;
+    g[0-9]*) args="--guidance_coarse ${idm#g}" ;;
     *) args="" ;;
   esac
   stage "$name" 100 "$dir/results.json" -- python3 -m experiments.evaluate $PLANNER $EVAL $args \
