@@ -3,7 +3,7 @@ import json
 
 import pytest
 
-from experiments import pool_results
+from experiments import compare_results, pool_results
 from unipi_jax.envs import registry
 from unipi_jax.eval import harness, pool
 
@@ -98,3 +98,65 @@ def test_the_command_writes_the_pooled_report(env, tmp_path, capsys):
   assert "seen" in capsys.readouterr().out
   with pytest.raises(ValueError, match="no results.json"):
     pool.load([str(tmp_path)])
+
+
+def test_sign_test_hand_computed():
+  assert pool.sign_test(0, 0) == 1.0
+  assert pool.sign_test(1, 6) == pytest.approx(2 * (1 + 7) / 2 ** 7)       # 0.125
+  assert pool.sign_test(6, 1) == pool.sign_test(1, 6)
+  assert pool.sign_test(0, 5) == pytest.approx(2 / 2 ** 5)                 # 0.0625
+  assert pool.sign_test(2, 10) == pytest.approx(2 * (1 + 12 + 66) / 2 ** 12)
+  assert pool.sign_test(3, 3) == 1.0                                       # capped at 1
+
+
+def _paired_sides(env):
+  a = [_run(env, 0, {"seen": [("place", 6), ("relation", 6), ("place", 0)], "novel": [("place", 0)]}),
+       _run(env, 1, {"seen": [("place", 6)], "novel": [("relation", 0)]})]
+  b = [_run(env, 1, {"seen": [("place", 6)], "novel": [("relation", 6)]}),   # listed out of order
+       _run(env, 0, {"seen": [("place", 0), ("relation", 6), ("place", 6)], "novel": [("place", 6)]})]
+  return a, b
+
+
+def test_paired_counts_by_hand(env):
+  a, b = _paired_sides(env)
+  t = pool.paired(a, b, env)["table"]
+  # seen place: (A, B) solved (1, 0), (0, 1) on seed 0 and (1, 1) on seed 1
+  assert {k: t["seen"]["place"][k] for k in ("episodes", "a_successes", "b_successes", "a_only",
+                                             "b_only")} == {"episodes": 3, "a_successes": 2,
+                                                            "b_successes": 2, "a_only": 1, "b_only": 1}
+  assert t["seen"]["place"]["sign_test_p"] == 1.0
+  assert (t["seen"]["all"]["episodes"], t["seen"]["all"]["a_only"]) == (4, 1)
+  assert t["seen"]["relation"]["a_only"] == t["seen"]["relation"]["b_only"] == 0
+  assert (t["novel"]["all"]["a_successes"], t["novel"]["all"]["b_successes"]) == (0, 2)
+  assert t["novel"]["all"]["sign_test_p"] == pytest.approx(0.5)
+  assert t["novel"]["all"]["b_mean"] == 100.0 and t["seen"]["place"]["a_mean"] == pytest.approx(200 / 3)
+
+
+def test_paired_refuses_other_scenes(env):
+  a, b = _paired_sides(env)
+  with pytest.raises(ValueError, match=r"A has seeds \['0', '1'\], B \['0'\]"):
+    pool.paired(a, b[1:], env)
+  with pytest.raises(ValueError, match="b1 and b0 both have seed=0"):
+    pool.paired(a[:1], [b[1], b[1]], env, names_b=["b0", "b1"])
+  swapped = _run(env, 0, {"seen": [("relation", 6), ("place", 6), ("place", 0)],
+                          "novel": [("place", 0)]})
+  with pytest.raises(ValueError, match=r"a0 / b0: the 'seen' episodes' instructions differ"):
+    pool.paired([swapped], [b[1]], env, names_a=["a0"], names_b=["b0"])
+  with pytest.raises(ValueError, match="each side needs at least one"):
+    pool.paired([], b, env)
+
+
+def test_compare_results_cli_writes_the_table(env, tmp_path):
+  a, b = _paired_sides(env)
+  dirs = {}
+  for side, runs in (("a", a), ("b", b)):
+    for run in runs:
+      d = tmp_path / f"{side}{run['settings']['seed']}"
+      d.mkdir()
+      (d / harness.RESULTS_FILE).write_text(json.dumps(run))
+      dirs.setdefault(side, []).append(str(d))
+  out = tmp_path / "cmp"
+  compare_results.main(["--a", *dirs["a"], "--b", *dirs["b"], "--out", str(out)])
+  saved = json.loads((out / harness.RESULTS_FILE).read_text())
+  assert saved["table"]["novel"]["all"]["b_only"] == 2
+  assert "| novel | 2 | 0 (0.0%) | 2 (100.0%) | 0 | 2 | 0.500 |" in (out / harness.REPORT_FILE).read_text()

@@ -8,9 +8,14 @@ breakdown per split and per kind, and the count per run. Runs whose settings dif
 in anything but the seed (and the stored plans of a "plans" run), the batch size and
 the backend are refused, naming the key, and so is a seed given twice (the same
 scenes counted twice).
+
+`paired` compares two sides (policies or settings) on the same scenes, seed by seed and
+episode by episode: each side's successes, the episodes only one side solved, and the
+exact sign test of those (`experiments.compare_results`).
 """
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Sequence
 
@@ -119,3 +124,82 @@ def write(pooled: dict, out_dir: str, title: str = "Pooled evaluation") -> None:
         f"{r['successes'][s]} / {r['episodes'][s]}" for s in splits) + " |")
   lines += ["", "## Settings", ""] + [f"- {k}: `{v}`" for k, v in pooled["settings"].items()]
   atomic.write_bytes(os.path.join(out_dir, harness.REPORT_FILE), ("\n".join(lines) + "\n").encode())
+
+
+def sign_test(a_only: int, b_only: int) -> float:
+  """Exact two-sided sign test (McNemar's, exact) of the discordant pairs: the probability,
+  were either side equally likely to win each, of a split at least this uneven."""
+  n = a_only + b_only
+  if n == 0:
+    return 1.0
+  tail = sum(math.comb(n, i) for i in range(min(a_only, b_only) + 1))
+  return min(1.0, 2.0 * tail / 2 ** n)
+
+
+def paired(runs_a: Sequence[dict], runs_b: Sequence[dict], env, *, names_a: Sequence[str] = (),
+           names_b: Sequence[str] = ()) -> dict:
+  """Two policies (or settings) on the same scenes, episode by episode.
+
+  `runs_a` and `runs_b` are results.json dicts of `harness.evaluate`, each side runs of
+  distinct seeds; they pair by seed, and the paired runs must hold the same splits and the
+  same instructions in the same order (the same scenes). Per split and instruction kind
+  (and "all"): the episodes, each side's successes, the episodes only A or only B solved,
+  and the exact sign test of those (`sign_test`). ValueError naming the run otherwise."""
+  names_a = list(names_a) or [f"A run {i}" for i in range(len(runs_a))]
+  names_b = list(names_b) or [f"B run {i}" for i in range(len(runs_b))]
+  if not runs_a or not runs_b:
+    raise ValueError("paired: each side needs at least one evaluation")
+  for side, names in ((runs_a, names_a), (runs_b, names_b)):
+    seeds = {}
+    for run, name in zip(side, names):
+      seed = run["settings"].get("seed")
+      if seed in seeds:
+        raise ValueError(f"{name} and {seeds[seed]} both have seed={seed}; expected one "
+                         "evaluation a seed on each side")
+      seeds[seed] = name
+  by_seed = {r["settings"].get("seed"): (r, n) for r, n in zip(runs_b, names_b)}
+  seeds_a = [r["settings"].get("seed") for r in runs_a]
+  if sorted(map(str, seeds_a)) != sorted(map(str, by_seed)):
+    raise ValueError(f"paired: A has seeds {sorted(map(str, seeds_a))}, B "
+                     f"{sorted(map(str, by_seed))}; expected the same scenes on both sides")
+  splits = list(runs_a[0]["episodes"])
+  kind_of = instruction_kinds(env, splits)
+  counts = {}
+  for run, name in zip(runs_a, names_a):
+    other, other_name = by_seed[run["settings"].get("seed")]
+    if list(run["episodes"]) != splits or list(other["episodes"]) != splits:
+      raise ValueError(f"{name} / {other_name}: splits {list(run['episodes'])} and "
+                       f"{list(other['episodes'])}; expected {splits} on both")
+    for split in splits:
+      ea, eb = run["episodes"][split], other["episodes"][split]
+      if [e["instruction"] for e in ea] != [e["instruction"] for e in eb]:
+        raise ValueError(f"{name} / {other_name}: the {split!r} episodes' instructions differ; "
+                         "expected the same scenes (same seed, episodes and env)")
+      for x, y in zip(ea, eb):
+        if x["instruction"] not in kind_of[split]:
+          raise ValueError(f"instruction {x['instruction']!r} is not in {type(env).__name__}'s "
+                           f"{split!r} split; expected evaluations of this env")
+        kind = env.GOAL_KINDS[kind_of[split][x["instruction"]]]
+        for key in ((split, kind), (split, "all")):
+          c = counts.setdefault(key, [0, 0, 0, 0, 0])
+          c[0] += 1
+          c[1] += bool(x["success"])
+          c[2] += bool(y["success"])
+          c[3] += bool(x["success"]) and not y["success"]
+          c[4] += bool(y["success"]) and not x["success"]
+  table = {}
+  for (split, kind), (n, sa, sb, oa, ob) in counts.items():
+    table.setdefault(split, {})[kind] = {
+        "episodes": n, "a_successes": sa, "b_successes": sb, "a_only": oa, "b_only": ob,
+        "a_mean": 100.0 * sa / n, "b_mean": 100.0 * sb / n, "sign_test_p": sign_test(oa, ob)}
+  lines = ["| cell | n | A solved | B solved | only A | only B | sign test p |",
+           "|---|---|---|---|---|---|---|"]
+  for split in splits:
+    kinds = [k for k in env.GOAL_KINDS if k in table[split]] + ["all"]
+    for kind in kinds:
+      r = table[split][kind]
+      label = split if kind == "all" else f"{split} {kind}"
+      lines.append(f"| {label} | {r['episodes']} | {r['a_successes']} ({r['a_mean']:.1f}%) | "
+                   f"{r['b_successes']} ({r['b_mean']:.1f}%) | {r['a_only']} | {r['b_only']} | "
+                   f"{r['sign_test_p']:.3f} |")
+  return {"table": table, "a": names_a, "b": names_b, "markdown_table": "\n".join(lines)}
