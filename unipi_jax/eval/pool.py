@@ -67,12 +67,17 @@ def check_poolable(runs: Sequence[dict], names: Sequence[str]) -> None:
     if list(run["episodes"]) != list(runs[0]["episodes"]):
       raise ValueError(f"{name}: splits {list(run['episodes'])} differ from {names[0]}'s "
                        f"{list(runs[0]['episodes'])}")
+  check_distinct_seeds(runs, names, ": the same scenes would count twice; expected evaluations "
+                       "of distinct seeds")
+
+
+def check_distinct_seeds(runs: Sequence[dict], names: Sequence[str], why: str) -> None:
+  """ValueError naming the two runs that share a seed (`why` ends the message)."""
   seen = {}
   for run, name in zip(runs, names):
     seed = run["settings"].get("seed")
     if seed in seen:
-      raise ValueError(f"{name} and {seen[seed]} both have seed={seed}: the same scenes would "
-                       "count twice; expected evaluations of distinct seeds")
+      raise ValueError(f"{name} and {seen[seed]} both have seed={seed}{why}")
     seen[seed] = name
 
 
@@ -150,13 +155,7 @@ def paired(runs_a: Sequence[dict], runs_b: Sequence[dict], env, *, names_a: Sequ
   if not runs_a or not runs_b:
     raise ValueError("paired: each side needs at least one evaluation")
   for side, names in ((runs_a, names_a), (runs_b, names_b)):
-    seeds = {}
-    for run, name in zip(side, names):
-      seed = run["settings"].get("seed")
-      if seed in seeds:
-        raise ValueError(f"{name} and {seeds[seed]} both have seed={seed}; expected one "
-                         "evaluation a seed on each side")
-      seeds[seed] = name
+    check_distinct_seeds(side, names, "; expected one evaluation a seed on each side")
   by_seed = {r["settings"].get("seed"): (r, n) for r, n in zip(runs_b, names_b)}
   seeds_a = [r["settings"].get("seed") for r in runs_a]
   if sorted(map(str, seeds_a)) != sorted(map(str, by_seed)):
