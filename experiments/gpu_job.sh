@@ -7,7 +7,7 @@
 # every 5 s, runs `python -m experiments.reproduce --config CONFIG --time_budget
 # BUDGET_S` in WORKDIR (default runs/gpu), then packs what must outlive the machine
 # into $OUT: job.log, gpu.log, and bundle.tar.gz (report, stage records and logs,
-# evaluation GIFs, ladder rows and plot, the success-against-time log and plot of
+# evaluation GIFs, ladder rows and plot, each model's metrics.jsonl (wall_time per row), the success-against-time log and plot of
 # experiments.progress; no checkpoints). An EXTRA COMMAND after
 # `--` runs beside the job (e.g. an oracle-success measurement); its output goes
 # to $OUT/extra.log. With EXPORT_COMMIT set, the trained weights are then exported
@@ -53,6 +53,7 @@ if [ -n "${EXPORT_COMMIT:-}" ] && [ "$RC" = 0 ]; then
     && tar cf - -C /tmp/pretrained paint_place | split -b 15m - "$OUT/pretrained.tar.part-"
 fi
 ( cd "$WORKDIR" && tar czf "$OUT/bundle.tar.gz" --ignore-failed-read \
-    report.md report.json progress.* stages ./*.log eval_* ladder 2>/dev/null )
+    report.md report.json progress.* stages ./*.log eval_* ladder \
+    planner/metrics.jsonl tsr/metrics.jsonl idm/metrics.jsonl 2>/dev/null )
 ls -la "$OUT"
 exit "$RC"

@@ -636,7 +636,7 @@ def completed_report(workdir, name, c):
   return os.path.join(workdir, REPORT_MD) if same and not paused else None
 
 
-def run(workdir, name="quick", overrides=(), time_budget=0.0, evaluate_paused=False,
+def run(workdir, name="quick", overrides=(), time_budget=None, evaluate_paused=None,
         overwrite=False):
   """Runs every stage of config `name` + `overrides` into `workdir`; returns the report path
   (None when paused).
@@ -649,12 +649,17 @@ def run(workdir, name="quick", overrides=(), time_budget=0.0, evaluate_paused=Fa
   command has run for `time_budget - c.eval_reserve_s` seconds; the command
   then skips the evaluation and returns None, and rerunning it continues. With
   `evaluate_paused` it evaluates the paused models instead (the report gives
-  each model's updates out of its budget).
+  each model's updates out of its budget). Either left None takes the config's
+  `time_budget_s` / `evaluate_paused` (the `gpu` config: the 10-minute run).
   """
-  if time_budget < 0:
-    raise ValueError(f"--time_budget={time_budget}; expected seconds >= 0")
   t_start = time.time()
   c = load_config(name, overrides)
+  if time_budget is None:
+    time_budget = float(c.get("time_budget_s", 0.0))
+  if evaluate_paused is None:
+    evaluate_paused = bool(c.get("evaluate_paused", False))
+  if time_budget < 0:
+    raise ValueError(f"--time_budget={time_budget}; expected seconds >= 0")
   check_config(c)
   done = None if overwrite else completed_report(workdir, name, c)
   if done:
@@ -729,11 +734,13 @@ def parse_args(argv):
                  choices=("data",) + TRAIN_STAGES + (REDRAW, "eval_compile"),
                  help="run only this stage (training stages need DIR/data; eval_compile waits for "
                       "the training runs to start) and exit")
-  p.add_argument("--time_budget", type=float, default=0.0, metavar="SECONDS",
+  p.add_argument("--time_budget", type=float, default=None, metavar="SECONDS",
                  help="stop training at a checkpoint in time to finish within SECONDS (minus "
-                      "eval_reserve_s for the evaluation); rerun the same command to continue")
-  p.add_argument("--evaluate_paused", action="store_true",
-                 help="with --time_budget: evaluate and report even when training stopped early")
+                      "eval_reserve_s for the evaluation); rerun the same command to continue "
+                      "(default: the config's time_budget_s, 0 = no budget)")
+  p.add_argument("--evaluate_paused", action="store_true", default=None,
+                 help="with --time_budget: evaluate and report even when training stopped early "
+                      "(default: the config's evaluate_paused)")
   p.add_argument("--overwrite", action="store_true",
                  help="start afresh: the data and training stages replace what DIR holds")
   p.add_argument("--deadline", type=float, default=None, help=argparse.SUPPRESS)

@@ -216,7 +216,8 @@ def run_main_job_row(workdir, table, name, config_name, time_budget=0.0, unipi=N
   if done:
     return done
   t0 = time.time()
-  report = reproduce.run(row_dir, config_name, overrides, time_budget=time_budget)
+  report = reproduce.run(row_dir, config_name, overrides, time_budget=time_budget,
+                        evaluate_paused=False)   # a paused row resumes on the next command
   if report is None:
     return None
   with open(os.path.join(row_dir, reproduce.REPORT_JSON)) as f:

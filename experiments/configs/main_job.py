@@ -61,8 +61,12 @@ def _common(variant):
   # one compiles while another trains; the data stage also runs in a child process);
   # off, every stage runs one after another in this process
   c.parallel_train = False
-  # with --time_budget: seconds kept for the evaluation and report after training stops
+  # with a time budget: seconds kept for the evaluation and report after training stops
   c.eval_reserve_s = 120.0
+  # the command's time budget in seconds when --time_budget is not given (0: none), and
+  # whether it then evaluates the models where the budget stopped them (--evaluate_paused)
+  c.time_budget_s = 0.0
+  c.evaluate_paused = False
   c.planner = planner.get_config(variant)
   c.tsr = tsr.get_config(variant)
   c.idm = idm.get_config(variant)
@@ -115,11 +119,16 @@ def quick_config():
 def gpu_config():
   """One H100: the 10-minute run (48x64, "compact" planner and temporal SR).
 
-  The planner and TSR see a quarter of their clips start mid-episode (so
-  replanning is in distribution) and weight the pixels that change 5x (the arm
-  and the moved block are a few percent of a frame). Sampling: 16 DDIM steps
-  with guidance 1 (coarse), 8 without guidance (temporal SR, conditioned on the
-  coarse plan), 200 fresh scenes per cell, open loop.
+  `python -m experiments.reproduce --workdir DIR --config gpu` stops training
+  `eval_reserve_s` before its 560-second budget (`time_budget_s`) and evaluates
+  what the models reached. The planner and TSR see a quarter of their clips
+  start mid-episode (so replanning is in distribution) and weight the pixels
+  that change 5x (the arm and the moved block are a few percent of a frame).
+  The TSR (600 updates) and the IDM (6000, its convolutions in bfloat16) stop
+  early; the planner, the weakest link, trains until the budget stops it.
+  Sampling: 16 DDIM steps with guidance 1 (coarse), 8 without guidance
+  (temporal SR, conditioned on the coarse plan), 200 fresh scenes per cell,
+  open loop.
   """
   c = _common("gpu")
   c.resolution = "48x64"
@@ -133,7 +142,8 @@ def gpu_config():
     t.log_every, t.checkpoint_every, t.sample_every, t.progress_bar = 100, 500, 0, False
   # the TSR only interpolates between given frames; it stops early so that the planner
   # (the weakest link, BUILD.md run 4) has the GPU to itself for the rest of the run
-  for kind, steps, batch in (("planner", 2500, 64), ("tsr", 600, 32)):
+  # the planner's budget is more than 10 minutes allow: the time budget stops it
+  for kind, steps, batch in (("planner", 8000, 64), ("tsr", 600, 32)):
     k = c[kind]
     k.train.num_steps, k.train.batch_size = steps, batch
     k.model.name = "compact"
@@ -143,6 +153,11 @@ def gpu_config():
   c.idm.train.num_steps, c.idm.train.checkpoint_every = 6000, 2000
   c.idm.idm.num_episodes = 0
   c.idm.optim.warmup_steps, c.idm.optim.lr = 200, 3e-4
+  # the IDM's full-resolution 128-channel convolutions are the run's largest model FLOPs
+  # (6000 x 2.56 TFLOP against the planner's 2500 x 5.08 of run 5, BUILD.md section 5):
+  # computed in bfloat16 (params, norms and MLP stay float32); float32 off a GPU
+  c.idm.model.overrides.dtype = "bfloat16"
+  c.time_budget_s, c.evaluate_paused, c.eval_reserve_s = 560.0, True, 100.0
   c.eval.episodes, c.eval.batch, c.eval.num_steps, c.eval.tsr_num_steps = 400, 100, 16, 8
   c.eval.tsr_guidance_weight, c.eval.videos = 0.0, 4
   return c
@@ -158,6 +173,7 @@ def gpu_long_config():
   --evaluate_paused, commands resume until the budgets below are reached.
   """
   c = gpu_config()
+  c.evaluate_paused = False   # commands of time_budget_s resume until the budgets below
   c.planner.train.num_steps = 10000
   c.tsr.train.num_steps = 3000
   c.idm.train.num_steps = 20000
@@ -193,6 +209,8 @@ def cliport_gpu_config():
   fresh scenes per test task. The 200k-video dataset of the suite is
   `experiments.generate_data --suite cliport_train` (BUILD.md)."""
   c = _cliport(gpu_config())
+  c.evaluate_paused = False          # commands of time_budget_s resume until the budgets
+  c.planner.train.num_steps = 2500
   c.data.episodes, c.data.batch = 11 * 512, 512
   c.eval.episodes = 200
   return c
@@ -214,6 +232,7 @@ def gpu_more_config():
   c = gpu_config()
   for kind in ("planner", "tsr", "idm"):
     c[kind].train.init_from = f"{PRETRAINED}/{kind}"
+  c.idm.model.overrides.dtype = None   # the shipped IDM as it was trained (float32)
   c.planner.train.num_steps = 10000
   # half of the planner's clips start mid-episode (the shipped run: a quarter): the
   # closed loop replans from mid-episode frames, which run 5's planner had seen too little

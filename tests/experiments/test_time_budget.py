@@ -60,3 +60,32 @@ def test_evaluate_paused_evaluates_what_training_reached(tmp_path, fake_stages):
   assert fake_stages["eval"] == 1
   planner = reproduce.json.load(open(workdir.stage_record(str(tmp_path), "planner")))
   assert planner == {"dir": str(tmp_path), "steps": 5, "num_steps": 10, "complete": False}
+
+
+def test_the_config_budget_applies_when_no_flag_names_one(tmp_path, fake_stages):
+  sets = ["--config.planner.train.num_steps=10", "--config.tsr.train.num_steps=5",
+          "--config.idm.train.num_steps=5", "--config.time_budget_s=600"]
+  t0 = time.time()
+  assert reproduce.run(str(tmp_path / "a"), "quick", sets) is None   # paused by the budget
+  deadline = fake_stages["train"][0][1]
+  assert t0 + 600.0 - 120.0 <= deadline <= time.time() + 600.0 - 120.0
+  # the config's evaluate_paused evaluates what the budget left; a flag of 0 means no budget
+  with pytest.raises(RuntimeError, match="evaluation was reached"):
+    reproduce.run(str(tmp_path / "b"), "quick", sets + ["--config.evaluate_paused=True"])
+  assert fake_stages["train"][-1][1] is not None and fake_stages["eval"] == 1
+  fake_stages["train"].clear()
+  with pytest.raises(RuntimeError, match="evaluation was reached"):
+    reproduce.run(str(tmp_path / "c"), "quick", sets, time_budget=0.0)
+  assert [d for _, d in fake_stages["train"]] == [None, None, None]
+  with pytest.raises(ValueError, match="time_budget=-5"):
+    reproduce.run(str(tmp_path / "d"), "quick", ["--config.time_budget_s=-5"])
+
+
+def test_the_gpu_config_is_the_ten_minute_run():
+  c = reproduce.load_config("gpu")
+  assert c.time_budget_s <= 600 and c.evaluate_paused
+  assert c.time_budget_s - c.eval_reserve_s > 0.7 * c.time_budget_s   # most of it trains
+  assert c.idm.model.overrides.dtype == "bfloat16"
+  for name in ("gpu_long", "cliport_gpu"):   # these resume command after command
+    assert not reproduce.load_config(name).evaluate_paused
+  assert reproduce.load_config("gpu_more").idm.model.overrides.dtype is None

@@ -138,7 +138,7 @@ def _shapes(workdir, frame_shape):
 def portable(config):
   """`config` for this machine; the weights do not change. Off a GPU, cuDNN attention
   (a GPU-only kernel of the same function) becomes XLA attention, and a bfloat16
-  video U-Net computes in float32 (bfloat16 is emulated on CPUs: 8% slower there,
+  video U-Net or IDM computes in float32 (bfloat16 is emulated on CPUs: 8% slower there,
   BUILD.md section 5; a shipped plan differs by 0.27/255 per pixel on average)."""
   if jax.default_backend() == "gpu" or "model" not in config:
     return config
@@ -147,7 +147,7 @@ def portable(config):
   with config.unlocked():
     if overrides.get("attention_impl") == "cudnn":
       config.model.overrides.attention_impl = None
-    if config.get("kind") in ("planner", "tsr", "diffuser") and "overrides" in config.model:
+    if config.get("kind") in ("planner", "tsr", "diffuser", "idm") and "overrides" in config.model:
       config.model.overrides.dtype = "float32"
   return config
 

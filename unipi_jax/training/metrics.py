@@ -6,6 +6,7 @@ non-finite values (the NaN/Inf guard) and returns per-key means.
 """
 import json
 import os
+import time
 
 import jax
 import numpy as np
@@ -76,6 +77,9 @@ def drop_rows_after(path, step):
 class MetricWriter:
   """Writes scalars to `workdir`/metrics.jsonl and (optionally) TensorBoard (`workdir`/tb).
 
+  Each JSON row also carries `wall_time` (seconds since the epoch), so that the
+  stage processes of one main job can be put on one timeline.
+
   Only process 0 writes. With `resume_step`, the rows of steps after it (logged
   by a run that stopped before checkpointing them) are dropped first, so a
   resumed run does not log those steps twice.
@@ -97,7 +101,8 @@ class MetricWriter:
   def write(self, step, scalars):
     if not self.enabled:
       return
-    self._file.write(json.dumps({"step": int(step), **scalars}, sort_keys=True) + "\n")
+    row = {"step": int(step), **scalars, "wall_time": round(time.time(), 3)}
+    self._file.write(json.dumps(row, sort_keys=True) + "\n")
     self._file.flush()
     if self._tb is not None:
       for k, v in scalars.items():
