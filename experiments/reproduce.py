@@ -24,6 +24,7 @@ Stages (each resumable; rerunning the command continues where it stopped):
   4. report    DIR/report.md (+ report.json), plan/rollout GIFs
 """
 import argparse
+import concurrent.futures
 import copy
 import ctypes
 import dataclasses
@@ -54,7 +55,7 @@ from unipi_jax.eval import export, ladder, policies
 from unipi_jax.eval import report as report_lib
 from unipi_jax.eval import pretrained, workdir as workdir_lib
 from unipi_jax.training import checkpoint, inputs as inputs_lib
-from unipi_jax.training.loop import check_sizes, train_and_evaluate
+from unipi_jax.training.loop import check_sizes, precompile, train_and_evaluate
 
 REPORT_MD, REPORT_JSON = "report.md", "report.json"
 
@@ -158,15 +159,62 @@ def train_stages(c):
   return tuple(k for k in TRAIN_STAGES if k != "tsr" or c.eval.use_tsr)
 
 
+class _CacheSavings:
+  """Seconds of compilation the persistent cache saved while the `with` block ran."""
+
+  def __enter__(self):
+    self.seconds = 0.0
+    monitoring.register_event_duration_secs_listener(self._listen)
+    return self
+
+  def _listen(self, event, seconds, **kwargs):
+    if event == "/jax/compilation_cache/compile_time_saved_sec":
+      self.seconds += seconds
+
+  def __exit__(self, *exc):
+    monitoring.unregister_event_duration_listener(self._listen)
+
+
 def stage_train(c, workdir, kind, deadline=None, overwrite=False):
   """Trains `kind`; with `deadline` (time.time()) it may stop early at a checkpoint."""
   config = training_config(c, kind, os.path.join(workdir, workdir_lib.DATA))
-  state = train_and_evaluate(config, os.path.join(workdir, kind), overwrite=overwrite,
-                             deadline=deadline)
+  with _CacheSavings() as saved:
+    state = train_and_evaluate(config, os.path.join(workdir, kind), overwrite=overwrite,
+                               deadline=deadline)
   steps = int(state.step)
   return _record(workdir, kind, {"dir": os.path.join(workdir, kind), "steps": steps,
                                  "num_steps": int(config.train.num_steps),
-                                 "complete": steps >= int(config.train.num_steps)})
+                                 "complete": steps >= int(config.train.num_steps),
+                                 "compile_s_saved_by_cache": round(saved.seconds, 1)})
+
+
+TRAIN_COMPILE = "train_compile"
+
+
+def predicted_data(c):
+  """The main job's demos as `generate.predicted_episodes` predicts them (single-task jobs)."""
+  env = generate.make_env(c.env, c.data.split, c.resolution, **env_config(c))
+  return generate.predicted_episodes(env, c.data.split or None, c.data.episodes, c.data.seed)
+
+
+def stage_train_compile(c, workdir):
+  """Compiles the training programs of the models into the persistent cache while the data
+  stage generates the demos (`train_precompile`, beside the data process): on the demos'
+  predicted shapes and instructions, one thread per model (XLA compiles in parallel). The
+  training processes then load them instead of compiling (their stage records give the
+  seconds saved)."""
+  if multitask(c):
+    return _record(workdir, TRAIN_COMPILE, {"compiled": False, "reason": "multi-task job"})
+  t0 = time.perf_counter()
+  episodes = predicted_data(c)
+  data_dir = os.path.join(workdir, workdir_lib.DATA)
+  kinds = train_stages(c)
+  with concurrent.futures.ThreadPoolExecutor(len(kinds)) as pool:
+    futures = {k: pool.submit(precompile, training_config(c, k, data_dir), episodes)
+               for k in kinds}
+    seconds = {k: round(f.result(), 1) for k, f in futures.items()}
+  return _record(workdir, TRAIN_COMPILE, {"compiled": True, "seconds": seconds,
+                                          "total_s": round(time.perf_counter() - t0, 1)})
 
 
 REDRAW, IDM_REDRAWN = "redraw", "idm_redrawn"
@@ -338,7 +386,8 @@ def _wait_stages(workdir, running, failed, optional):
 # Relative accelerator-memory needs of the stage processes that run at once (the
 # planner's U-Net at batch 64 needs the most; the evaluation compile's autotuner ran
 # out of memory at 0.106 of an H100 beside the three training processes).
-MEMORY_SHARES = {"data": 1.0, "planner": 4.0, "tsr": 2.5, "idm": 1.0, "eval_compile": 2.5}
+MEMORY_SHARES = {"data": 1.0, "planner": 4.0, "tsr": 2.5, "idm": 1.0, "eval_compile": 2.5,
+                 "train_compile": 1.0}
 
 
 def memory_fractions(kinds, total=0.9):
@@ -681,8 +730,10 @@ def run(workdir, name="quick", overrides=(), time_budget=None, evaluate_paused=N
     if stage == "data" and c.parallel_train:
       # in a child too, so that this process holds no accelerator memory while the
       # three training processes run (it first touches the device for evaluation)
-      stages.update(run_stage_processes(workdir, name, overrides, ["data"],
-                                        overwrite=overwrite))
+      # the training programs compile beside it (train_precompile), on the predicted demos
+      extra = [TRAIN_COMPILE] if c.train_precompile and not multitask(c) else []
+      stages.update(run_stage_processes(workdir, name, overrides, ["data"] + extra,
+                                        optional=extra, overwrite=overwrite))
     elif stage == "data":
       stages[stage] = stage_data(c, workdir, overwrite)
     elif stage == "eval":
@@ -731,7 +782,7 @@ def parse_args(argv):
                  help=f"one of {sorted(main_job.CONFIGS)} (experiments/configs/main_job.py), "
                       "or path/to/config.py[:arg]")
   p.add_argument("--stage", default=None,
-                 choices=("data",) + TRAIN_STAGES + (REDRAW, "eval_compile"),
+                 choices=("data",) + TRAIN_STAGES + (REDRAW, "eval_compile", TRAIN_COMPILE),
                  help="run only this stage (training stages need DIR/data; eval_compile waits for "
                       "the training runs to start) and exit")
   p.add_argument("--time_budget", type=float, default=None, metavar="SECONDS",
@@ -767,6 +818,8 @@ def main(argv=None):
       return stage_data(c, a.workdir, a.overwrite)
     if a.stage == "eval_compile":
       return stage_eval_compile(c, a.workdir)
+    if a.stage == TRAIN_COMPILE:
+      return stage_train_compile(c, a.workdir)
     if a.stage == REDRAW:
       return stage_redraw(c, a.workdir, a.deadline, a.overwrite)
     return stage_train(c, a.workdir, a.stage, a.deadline, a.overwrite)

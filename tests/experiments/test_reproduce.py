@@ -266,3 +266,33 @@ def test_failed_stage_terminates_optional_ones(tmp_path, monkeypatch):
   out = reproduce.run_stage_processes(str(tmp_path), "gpu", [], ["idm", "eval_compile"],
                                       optional=("eval_compile",))
   assert out == {"idm": {"kind": "idm"}}
+
+
+@pytest.mark.slow
+def test_training_programs_compiled_beside_the_data_stage_are_those_trained(workdir):
+  # train_compile ran beside the data process, on the demos as predicted before they existed;
+  # the programs it compiled into the cache are the ones the training runs lowered on the demos
+  from unipi_jax.eval import workdir as workdir_lib
+  from unipi_jax.training import inputs as inputs_lib, loop
+  with open(workdir_lib.stage_record(workdir, reproduce.TRAIN_COMPILE)) as f:
+    record = json.load(f)
+  assert record["compiled"] is True and set(record["seconds"]) == {"planner", "tsr", "idm"}
+  c = reproduce.load_config("quick", TINY)
+  predicted = reproduce.predicted_data(c)
+  data_dir = os.path.join(workdir, workdir_lib.DATA)
+  real, stride = inputs_lib.read_episodes(reproduce.training_config(c, "planner", data_dir))
+  assert stride == 1 and list(real["instruction"]) == list(predicted["instruction"])
+  for k in ("frames", "actions"):
+    assert (real[k].shape, real[k].dtype) == (predicted[k].shape, predicted[k].dtype), k
+  for kind in ("planner", "tsr", "idm"):
+    config = reproduce.training_config(c, kind, data_dir)
+    ahead, trained = loop.lower_programs(config, predicted), loop.lower_programs(config)
+    for name in ("init", "step"):
+      assert ahead[name].as_text() == trained[name].as_text(), (kind, name)
+  # one demo fewer is another program
+  fewer = {k: v[:-1] for k, v in predicted.items()}
+  config = reproduce.training_config(c, "planner", data_dir)
+  assert loop.lower_programs(config, fewer)["step"].as_text() != ahead["step"].as_text()
+  for kind in ("planner", "idm"):   # the training records say what the cache saved them
+    with open(workdir_lib.stage_record(workdir, kind)) as f:
+      assert json.load(f)["compile_s_saved_by_cache"] >= 0.0

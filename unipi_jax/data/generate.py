@@ -196,6 +196,34 @@ def generate(env_name, split, episodes, out_dir, resolution=(48, 64), seed=0, *,
                         progress=progress, compress=compress, frame_stride=frame_stride)
 
 
+def predicted_episodes(env, split, episodes, seed=0, *, frame_stride=1):
+  """What `write_episodes(env, _, split, episodes, _, seed, frame_stride=...)` will store, as
+  training reads it (frames, actions, instruction), without simulating anything.
+
+  The frames and actions are zeros of the exact shapes and dtypes (read-only broadcast
+  views: no memory), from the traced shapes of the demo batch function; the instructions
+  are exact (the demo goals are a host function of seed and index). A training program
+  compiled on these is the one compiled on the real demos, so it can be compiled while the
+  demos are still being generated (the main job's `train_compile` stage).
+  """
+  length = getattr(env.config, "episode_length", 0)
+  env.check_demo_length(length)
+  if frame_stride < 1 or length % frame_stride:
+    raise ValueError(f"frame_stride={frame_stride} must be >= 1 and divide episode_length={length}")
+  if episodes < 1:
+    raise ValueError(f"episodes={episodes}; expected >= 1")
+  split = env.config.split if split is None else split
+  goals = np.asarray(demo_goal_fn(env, seed, split)(np.arange(episodes, dtype=np.int32)))
+  one = jax.eval_shape(make_batch_fn(env, length), jax.random.key(seed),
+                       jnp.zeros((1,), jnp.int32), jnp.asarray(goals[:1]))
+  frames, actions = one["frames"], one["actions"]
+  steps = (frames.shape[1] - 1) // frame_stride + 1          # frames[:, ::frame_stride]
+  zeros = lambda shape, dtype: np.broadcast_to(np.zeros((), dtype), shape)
+  return {"frames": zeros((episodes, steps) + frames.shape[2:], frames.dtype),
+          "actions": zeros((episodes,) + actions.shape[1:], actions.dtype),
+          "instruction": np.array([env.instruction(g) for g in goals])}
+
+
 def write_episodes(env, env_name, split, episodes, out_dir, seed=0, *, batch_size=64,
                    episodes_per_shard=1024, overwrite=False, progress=True, compress=True,
                    frame_stride=1, task=None, width=None, goal_width=None):

@@ -168,22 +168,64 @@ def data_position(config, step, inputs, dataset_sha256=None):
   return out
 
 
-def compiled_step(run):
-  """(jitted step, args_fn(step) -> the step's data arguments)."""
+def _jitted_step(run):
+  """The jitted train step: (state, batch) or, with device-resident data, (state, data, indices)."""
   cfg, mesh = run.config, run.mesh
   repl, bsh = sharding.replicated(mesh), sharding.batch_sharding(mesh)
   out = (run.state_shardings, repl)
-  e, t, g = run.inputs.num_episodes, run.inputs.episode_len, run.inputs.frame_step
   if cfg.data.device_resident:
-    data = jax.device_put(run.inputs.train, repl)
-    fn = steps_lib.make_resident_step(cfg, run.train_step, bsh, g)
-    step = jax.jit(fn, in_shardings=(run.state_shardings, repl, bsh), out_shardings=out,
+    fn = steps_lib.make_resident_step(cfg, run.train_step, bsh, run.inputs.frame_step)
+    return jax.jit(fn, in_shardings=(run.state_shardings, repl, bsh), out_shardings=out,
                    donate_argnums=(0,))
-    return step, lambda s: (data, sharding.shard_batch(batches.step_indices(cfg, s, e, t, g), mesh))
-  step = jax.jit(run.train_step, in_shardings=(run.state_shardings, bsh), out_shardings=out,
+  return jax.jit(run.train_step, in_shardings=(run.state_shardings, bsh), out_shardings=out,
                  donate_argnums=(0,))
+
+
+def compiled_step(run, data=None):
+  """(jitted step, args_fn(step) -> the step's data arguments); `data` replaces the
+  device-resident copy of the episodes (e.g. ShapeDtypeStructs, to lower the step only)."""
+  cfg, mesh = run.config, run.mesh
+  e, t, g = run.inputs.num_episodes, run.inputs.episode_len, run.inputs.frame_step
+  step = _jitted_step(run)
+  if cfg.data.device_resident:
+    if data is None:
+      data = jax.device_put(run.inputs.train, sharding.replicated(mesh))
+    return step, lambda s: (data, sharding.shard_batch(batches.step_indices(cfg, s, e, t, g), mesh))
   return step, lambda s: (sharding.shard_batch(
       batches.select(cfg, run.inputs.train, batches.step_indices(cfg, s, e, t, g), g), mesh),)
+
+
+def lower_programs(config, episodes=None):
+  """The training programs of `config`, lowered (not compiled): {"init": ..., "step": ...}.
+
+  On `episodes` (the keys of `inputs.read_episodes`; default: the dataset of
+  `config.data.dir`). Only the episodes' shapes, dtypes and instructions enter the
+  programs (the tokenizer is trained on the instructions, as `setup` does), so on
+  `generate.predicted_episodes` they are those of the run on the real demos.
+  """
+  with tempfile.TemporaryDirectory() as tmp:
+    run = setup(config, tmp, episodes=episodes)
+  init = jax.jit(run.init_fn, out_shardings=run.state_shardings).lower(
+      jax.random.PRNGKey(config.seed))
+  state = jax.tree.map(lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s),
+                       run.abstract_state, run.state_shardings)
+  data = None
+  if config.data.device_resident:
+    repl = sharding.replicated(run.mesh)
+    data = jax.tree.map(lambda v: jax.ShapeDtypeStruct(np.shape(v), np.asarray(v[:0]).dtype,
+                                                       sharding=repl), run.inputs.train)
+  step, args_fn = compiled_step(run, data)
+  return {"init": init, "step": step.lower(state, *args_fn(0))}
+
+
+def precompile(config, episodes=None):
+  """Compiles `lower_programs(config, episodes)` into JAX's persistent compilation cache
+  (`jax_compilation_cache_dir`), from which a training run of `config` then loads them;
+  returns the seconds it took. Nothing is written but the cache."""
+  t0 = time.perf_counter()
+  for lowered in lower_programs(config, episodes).values():
+    lowered.compile()
+  return time.perf_counter() - t0
 
 
 class Evaluator:
