@@ -12,6 +12,9 @@ overrides any of its keys, parsed by ml_collections as experiments.train does.
 Stages (each resumable; rerunning the command continues where it stopped):
   1. data      oracle demonstrations of the seen instructions   -> DIR/data
                (`env` a suite or "a,b": one mixed-task dataset, unipi_jax.data.mixed)
+     (KIND_compile, with parallel_train and train_precompile: each model's training
+      programs compiled into the persistent cache on the demos' predicted shapes and
+      instructions, beside the data process; the training processes load them)
   2. planner   coarse first-frame + text video diffusion         -> DIR/planner
      tsr       temporal super-resolution                         -> DIR/tsr
      idm       inverse dynamics on frame pairs 4 steps apart     -> DIR/idm
@@ -24,7 +27,6 @@ Stages (each resumable; rerunning the command continues where it stopped):
   4. report    DIR/report.md (+ report.json), plan/rollout GIFs
 """
 import argparse
-import concurrent.futures
 import copy
 import ctypes
 import dataclasses
@@ -188,7 +190,16 @@ def stage_train(c, workdir, kind, deadline=None, overwrite=False):
                                  "compile_s_saved_by_cache": round(saved.seconds, 1)})
 
 
-TRAIN_COMPILE = "train_compile"
+COMPILE_SUFFIX = "_compile"
+COMPILE_STAGES = tuple(k + COMPILE_SUFFIX for k in TRAIN_STAGES)
+
+
+def compile_stages(c):
+  """The `KIND_compile` processes that run beside the data stage (`train_precompile`, with
+  `parallel_train`; single-task jobs): one per trained model."""
+  if not (c.parallel_train and c.train_precompile) or multitask(c):
+    return []
+  return [k + COMPILE_SUFFIX for k in train_stages(c)]
 
 
 def predicted_data(c):
@@ -197,24 +208,19 @@ def predicted_data(c):
   return generate.predicted_episodes(env, c.data.split or None, c.data.episodes, c.data.seed)
 
 
-def stage_train_compile(c, workdir):
-  """Compiles the training programs of the models into the persistent cache while the data
-  stage generates the demos (`train_precompile`, beside the data process): on the demos'
-  predicted shapes and instructions, one thread per model (XLA compiles in parallel). The
-  training processes then load them instead of compiling (their stage records give the
-  seconds saved)."""
-  if multitask(c):
-    return _record(workdir, TRAIN_COMPILE, {"compiled": False, "reason": "multi-task job"})
+def stage_train_compile(c, workdir, kind):
+  """Compiles model `kind`'s training programs into the persistent cache while the data stage
+  generates the demos (a process beside the data process), on the demos' predicted shapes and
+  instructions; its training process then loads them instead of compiling (its stage record
+  gives the seconds saved). One process per model: on one H100 the two U-Nets' programs
+  compiled in two threads of one process took 428 s each, their GPU autotuning one after the
+  other (BUILD.md section 5)."""
   t0 = time.perf_counter()
-  episodes = predicted_data(c)
-  data_dir = os.path.join(workdir, workdir_lib.DATA)
-  kinds = train_stages(c)
-  with concurrent.futures.ThreadPoolExecutor(len(kinds)) as pool:
-    futures = {k: pool.submit(precompile, training_config(c, k, data_dir), episodes)
-               for k in kinds}
-    seconds = {k: round(f.result(), 1) for k, f in futures.items()}
-  return _record(workdir, TRAIN_COMPILE, {"compiled": True, "seconds": seconds,
-                                          "total_s": round(time.perf_counter() - t0, 1)})
+  config = training_config(c, kind, os.path.join(workdir, workdir_lib.DATA))
+  compile_s = precompile(config, predicted_data(c))
+  return _record(workdir, kind + COMPILE_SUFFIX, {
+      "compiled": True, "compile_s": round(compile_s, 1),
+      "seconds": round(time.perf_counter() - t0, 1)})
 
 
 REDRAW, IDM_REDRAWN = "redraw", "idm_redrawn"
@@ -387,7 +393,7 @@ def _wait_stages(workdir, running, failed, optional):
 # planner's U-Net at batch 64 needs the most; the evaluation compile's autotuner ran
 # out of memory at 0.106 of an H100 beside the three training processes).
 MEMORY_SHARES = {"data": 1.0, "planner": 4.0, "tsr": 2.5, "idm": 1.0, "eval_compile": 2.5,
-                 "train_compile": 1.0}
+                 "planner_compile": 0.5, "tsr_compile": 0.5, "idm_compile": 0.5}
 
 
 def memory_fractions(kinds, total=0.9):
@@ -731,7 +737,7 @@ def run(workdir, name="quick", overrides=(), time_budget=None, evaluate_paused=N
       # in a child too, so that this process holds no accelerator memory while the
       # three training processes run (it first touches the device for evaluation)
       # the training programs compile beside it (train_precompile), on the predicted demos
-      extra = [TRAIN_COMPILE] if c.train_precompile and not multitask(c) else []
+      extra = compile_stages(c)
       stages.update(run_stage_processes(workdir, name, overrides, ["data"] + extra,
                                         optional=extra, overwrite=overwrite))
     elif stage == "data":
@@ -782,7 +788,7 @@ def parse_args(argv):
                  help=f"one of {sorted(main_job.CONFIGS)} (experiments/configs/main_job.py), "
                       "or path/to/config.py[:arg]")
   p.add_argument("--stage", default=None,
-                 choices=("data",) + TRAIN_STAGES + (REDRAW, "eval_compile", TRAIN_COMPILE),
+                 choices=("data",) + TRAIN_STAGES + (REDRAW, "eval_compile") + COMPILE_STAGES,
                  help="run only this stage (training stages need DIR/data; eval_compile waits for "
                       "the training runs to start) and exit")
   p.add_argument("--time_budget", type=float, default=None, metavar="SECONDS",
@@ -818,8 +824,8 @@ def main(argv=None):
       return stage_data(c, a.workdir, a.overwrite)
     if a.stage == "eval_compile":
       return stage_eval_compile(c, a.workdir)
-    if a.stage == TRAIN_COMPILE:
-      return stage_train_compile(c, a.workdir)
+    if a.stage in COMPILE_STAGES:
+      return stage_train_compile(c, a.workdir, a.stage[:-len(COMPILE_SUFFIX)])
     if a.stage == REDRAW:
       return stage_redraw(c, a.workdir, a.deadline, a.overwrite)
     return stage_train(c, a.workdir, a.stage, a.deadline, a.overwrite)

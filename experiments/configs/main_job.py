@@ -61,8 +61,9 @@ def _common(variant):
   # one compiles while another trains; the data stage also runs in a child process);
   # off, every stage runs one after another in this process
   c.parallel_train = False
-  # with parallel_train: compile the training programs beside the data stage (on the demos'
-  # predicted shapes and instructions) into the persistent cache, for the training processes
+  # with parallel_train: compile each model's training programs beside the data stage (a
+  # process per model, on the demos' predicted shapes and instructions) into the persistent
+  # cache, from which the training processes load them
   c.train_precompile = True
   # with a time budget: seconds kept for the evaluation and report after training stops
   c.eval_reserve_s = 120.0

@@ -270,14 +270,16 @@ def test_failed_stage_terminates_optional_ones(tmp_path, monkeypatch):
 
 @pytest.mark.slow
 def test_training_programs_compiled_beside_the_data_stage_are_those_trained(workdir):
-  # train_compile ran beside the data process, on the demos as predicted before they existed;
+  # KIND_compile ran beside the data process, on the demos as predicted before they existed;
   # the programs it compiled into the cache are the ones the training runs lowered on the demos
   from unipi_jax.eval import workdir as workdir_lib
   from unipi_jax.training import inputs as inputs_lib, loop
-  with open(workdir_lib.stage_record(workdir, reproduce.TRAIN_COMPILE)) as f:
-    record = json.load(f)
-  assert record["compiled"] is True and set(record["seconds"]) == {"planner", "tsr", "idm"}
   c = reproduce.load_config("quick", TINY)
+  assert reproduce.compile_stages(c) == ["planner_compile", "tsr_compile", "idm_compile"]
+  for stage in reproduce.compile_stages(c):
+    with open(workdir_lib.stage_record(workdir, stage)) as f:
+      record = json.load(f)
+    assert record["compiled"] is True and record["seconds"] >= record["compile_s"] > 0
   predicted = reproduce.predicted_data(c)
   data_dir = os.path.join(workdir, workdir_lib.DATA)
   real, stride = inputs_lib.read_episodes(reproduce.training_config(c, "planner", data_dir))
