@@ -12,9 +12,10 @@ overrides any of its keys, parsed by ml_collections as experiments.train does.
 Stages (each resumable; rerunning the command continues where it stopped):
   1. data      oracle demonstrations of the seen instructions   -> DIR/data
                (`env` a suite or "a,b": one mixed-task dataset, unipi_jax.data.mixed)
-     (KIND_compile, with parallel_train and train_precompile: each model's training
-      programs compiled into the persistent cache on the demos' predicted shapes and
-      instructions, beside the data process; the training processes load them)
+     (train_compile, with parallel_train and train_precompile: from the data stage on, the
+      planner's, IDM's and TSR's training programs compiled one at a time into the
+      persistent cache on the demos' predicted shapes and instructions, then the
+      evaluation's; each training process waits for its own and loads them)
   2. planner   coarse first-frame + text video diffusion         -> DIR/planner
      tsr       temporal super-resolution                         -> DIR/tsr
      idm       inverse dynamics on frame pairs 4 steps apart     -> DIR/idm
@@ -180,6 +181,10 @@ class _CacheSavings:
 def stage_train(c, workdir, kind, deadline=None, overwrite=False):
   """Trains `kind`; with `deadline` (time.time()) it may stop early at a checkpoint."""
   config = training_config(c, kind, os.path.join(workdir, workdir_lib.DATA))
+  waited = time.perf_counter()
+  if kind in compile_order(c) and wait_for_compiled(workdir, kind):
+    print(f"[reproduce] {kind}: its training programs were compiled beside the data stage "
+          f"(waited {time.perf_counter() - waited:.0f} s for them)", flush=True)
   with _CacheSavings() as saved:
     state = train_and_evaluate(config, os.path.join(workdir, kind), overwrite=overwrite,
                                deadline=deadline)
@@ -190,16 +195,22 @@ def stage_train(c, workdir, kind, deadline=None, overwrite=False):
                                  "compile_s_saved_by_cache": round(saved.seconds, 1)})
 
 
-COMPILE_SUFFIX = "_compile"
-COMPILE_STAGES = tuple(k + COMPILE_SUFFIX for k in TRAIN_STAGES)
+TRAIN_COMPILE, COMPILE_SUFFIX = "train_compile", "_compile"
+# the order in which the compile process compiles: the planner, the weakest link, first
+COMPILE_ORDER = ("planner", "idm", "tsr")
+# the compile process's share of the accelerator's memory (the autotuner's scratch; the
+# evaluation program's autotuner ran out of memory at 0.106 of an H100, not at 0.225)
+COMPILE_MEMORY_FRACTION = 0.25
+# how long the evaluation waits for the train_compile process to finish its programs
+COMPILE_WAIT_S = 600.0
 
 
-def compile_stages(c):
-  """The `KIND_compile` processes that run beside the data stage (`train_precompile`, with
-  `parallel_train`; single-task jobs): one per trained model."""
+def compile_order(c):
+  """The models whose training programs the `train_compile` process compiles, in order (none
+  unless `parallel_train` and `train_precompile`, single-task jobs)."""
   if not (c.parallel_train and c.train_precompile) or multitask(c):
     return []
-  return [k + COMPILE_SUFFIX for k in train_stages(c)]
+  return [k for k in COMPILE_ORDER if k in train_stages(c)]
 
 
 def predicted_data(c):
@@ -208,19 +219,68 @@ def predicted_data(c):
   return generate.predicted_episodes(env, c.data.split or None, c.data.episodes, c.data.seed)
 
 
-def stage_train_compile(c, workdir, kind):
-  """Compiles model `kind`'s training programs into the persistent cache while the data stage
-  generates the demos (a process beside the data process), on the demos' predicted shapes and
-  instructions; its training process then loads them instead of compiling (its stage record
-  gives the seconds saved). One process per model: on one H100 the two U-Nets' programs
-  compiled in two threads of one process took 428 s each, their GPU autotuning one after the
-  other (BUILD.md section 5)."""
+def _compile_pid_file(workdir):
+  return os.path.join(os.path.dirname(workdir_lib.stage_record(workdir, TRAIN_COMPILE)),
+                      TRAIN_COMPILE + ".pid")
+
+
+def stage_train_compile(c, workdir):
+  """One process, started beside the data stage, that compiles into the persistent cache:
+  each model's training programs (`compile_order`: the planner first) on the demos'
+  predicted shapes and instructions, then (eval.precompile) the evaluation programs once the
+  training runs have started. Each model's training process waits for its program's record
+  (`KIND_compile`) and then loads it instead of compiling. One program at a time: several
+  U-Nets autotuning on one card at once took 245-430 s each (H200 and H100, BUILD.md section
+  5), one alone 50-130 s."""
+  for kind in COMPILE_ORDER:     # records of an earlier command would release a trainer early
+    path = workdir_lib.stage_record(workdir, kind + COMPILE_SUFFIX)
+    if os.path.exists(path):
+      os.remove(path)
+  pid_file = _compile_pid_file(workdir)
+  os.makedirs(os.path.dirname(pid_file), exist_ok=True)
+  atomic.write_bytes(pid_file, str(os.getpid()).encode())
+  t_all, seconds = time.perf_counter(), {}
+  try:
+    episodes = predicted_data(c)
+    data_dir = os.path.join(workdir, workdir_lib.DATA)
+    for kind in compile_order(c):
+      t0 = time.perf_counter()
+      precompile(training_config(c, kind, data_dir), episodes)
+      seconds[kind] = round(time.perf_counter() - t0, 1)
+      _record(workdir, kind + COMPILE_SUFFIX, {"compiled": True, "seconds": seconds[kind]})
+    if c.eval.precompile:
+      stage_eval_compile(c, workdir)
+  finally:
+    if os.path.exists(pid_file):
+      os.remove(pid_file)
+  return _record(workdir, TRAIN_COMPILE, {"order": list(seconds), "seconds": seconds,
+                                          "total_s": round(time.perf_counter() - t_all, 1)})
+
+
+def _alive(pid):
+  try:
+    os.kill(pid, 0)
+  except (ProcessLookupError, PermissionError):
+    return False
+  return True
+
+
+def wait_for_compiled(workdir, kind, timeout_s=900.0, poll_s=1.0):
+  """Waits until the `train_compile` process has compiled `kind`'s training programs (its
+  record exists); returns False at once when no such process runs (or it died), or after
+  `timeout_s`: the trainer then compiles them itself."""
+  record, pid_file = workdir_lib.stage_record(workdir, kind + COMPILE_SUFFIX), _compile_pid_file(workdir)
   t0 = time.perf_counter()
-  config = training_config(c, kind, os.path.join(workdir, workdir_lib.DATA))
-  compile_s = precompile(config, predicted_data(c))
-  return _record(workdir, kind + COMPILE_SUFFIX, {
-      "compiled": True, "compile_s": round(compile_s, 1),
-      "seconds": round(time.perf_counter() - t0, 1)})
+  while not os.path.exists(record):
+    try:
+      with open(pid_file) as f:
+        pid = int(f.read().strip() or 0)
+    except (OSError, ValueError):   # no compile process (or it finished without this kind)
+      return False
+    if not pid or not _alive(pid) or time.perf_counter() - t0 > timeout_s:
+      return False
+    time.sleep(poll_s)
+  return True
 
 
 REDRAW, IDM_REDRAWN = "redraw", "idm_redrawn"
@@ -392,8 +452,7 @@ def _wait_stages(workdir, running, failed, optional):
 # Relative accelerator-memory needs of the stage processes that run at once (the
 # planner's U-Net at batch 64 needs the most; the evaluation compile's autotuner ran
 # out of memory at 0.106 of an H100 beside the three training processes).
-MEMORY_SHARES = {"data": 1.0, "planner": 4.0, "tsr": 2.5, "idm": 1.0, "eval_compile": 2.5,
-                 "planner_compile": 0.5, "tsr_compile": 0.5, "idm_compile": 0.5}
+MEMORY_SHARES = {"data": 1.0, "planner": 4.0, "tsr": 2.5, "idm": 1.0, "eval_compile": 2.5}
 
 
 def memory_fractions(kinds, total=0.9):
@@ -408,13 +467,37 @@ def memory_fractions(kinds, total=0.9):
   return {k: total * v / sum(shares.values()) for k, v in shares.items()}
 
 
-def run_stage_processes(workdir, name, overrides, kinds, optional=(), deadline=None,
+def start_stage_process(c, workdir, name, overrides, kind, fraction=None, deadline=None,
                         overwrite=False):
+  """Starts `--stage KIND` in a child process logging to DIR/KIND.log; returns (Popen, log).
+
+  The child allocates accelerator memory on demand, capped at `fraction` of it when given
+  (XLA_PYTHON_CLIENT_MEM_FRACTION), uses this process's persistent compilation cache, and
+  (the data stage) gets `data.xla_flags` appended to XLA_FLAGS.
+  """
+  env = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false")
+  cache = jax.config.jax_compilation_cache_dir
+  if cache:
+    env["JAX_COMPILATION_CACHE_DIR"] = os.path.abspath(cache)
+  if fraction is not None:
+    env["XLA_PYTHON_CLIENT_MEM_FRACTION"] = f"{fraction:.3f}"
+  if kind == "data" and c.data.xla_flags:
+    env["XLA_FLAGS"] = " ".join(f for f in (env.get("XLA_FLAGS", ""), c.data.xla_flags) if f)
+  cmd = [sys.executable, "-m", "experiments.reproduce", "--workdir", workdir, "--config", name,
+         *(["--deadline", repr(deadline)] if deadline else []),
+         *(["--overwrite"] if overwrite else []), "--stage", kind, *overrides]
+  log = open(os.path.join(workdir, f"{kind}.log"), "w")
+  return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
+                          preexec_fn=die_with_parent), log
+
+
+def run_stage_processes(workdir, name, overrides, kinds, optional=(), deadline=None,
+                        overwrite=False, memory_total=0.9):
   """Runs `--stage KIND` for every kind in its own process, all at once; waits for all.
 
   Each child logs to DIR/KIND.log, allocates accelerator memory on demand
   (XLA_PYTHON_CLIENT_PREALLOCATE=false), capped at its `memory_fractions` share
-  of 0.9 when several run at once (XLA_PYTHON_CLIENT_MEM_FRACTION, unless set:
+  of `memory_total` when several run at once (XLA_PYTHON_CLIENT_MEM_FRACTION, unless set:
   uncapped, the concurrent autotuners of four processes ran one H100 out of
   memory), and uses
   this process's persistent compilation cache (JAX_COMPILATION_CACHE_DIR); the
@@ -427,24 +510,10 @@ def run_stage_processes(workdir, name, overrides, kinds, optional=(), deadline=N
   """
   c = load_config(name, overrides)
   previous = _terminate_on_sigterm()
-  base = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false")
-  fractions = memory_fractions(kinds) if "XLA_PYTHON_CLIENT_MEM_FRACTION" not in base else {}
-  cache = jax.config.jax_compilation_cache_dir
-  if cache:
-    base["JAX_COMPILATION_CACHE_DIR"] = os.path.abspath(cache)
-  procs = {}
-  for kind in kinds:
-    env = dict(base)
-    if kind in fractions:
-      env["XLA_PYTHON_CLIENT_MEM_FRACTION"] = f"{fractions[kind]:.3f}"
-    if kind == "data" and c.data.xla_flags:
-      env["XLA_FLAGS"] = " ".join(f for f in (base.get("XLA_FLAGS", ""), c.data.xla_flags) if f)
-    cmd = [sys.executable, "-m", "experiments.reproduce", "--workdir", workdir, "--config", name,
-           *(["--deadline", repr(deadline)] if deadline else []),
-           *(["--overwrite"] if overwrite else []), "--stage", kind, *overrides]
-    log = open(os.path.join(workdir, f"{kind}.log"), "w")
-    procs[kind] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
-                                    preexec_fn=die_with_parent), log)
+  fractions = ({} if "XLA_PYTHON_CLIENT_MEM_FRACTION" in os.environ
+               else memory_fractions(kinds, total=memory_total))
+  procs = {kind: start_stage_process(c, workdir, name, overrides, kind, fractions.get(kind),
+                                     deadline, overwrite) for kind in kinds}
   failed, running = [], dict(procs)
   try:
     _wait_stages(workdir, running, failed, optional)
@@ -730,19 +799,56 @@ def run(workdir, name="quick", overrides=(), time_budget=None, evaluate_paused=N
   trained = train_stages(c)
   plan = (["data"] + (["train"] if c.parallel_train else list(trained))
           + ([REDRAW] if redraw_on(c) else []) + ["eval"])
+  compiler = []    # (Popen, log) of the train_compile process, started with the data stage
+  try:
+    return _run_stages(c, workdir, name, overrides, plan, stages, seconds, t_all, deadline,
+                       redraw_deadline, evaluate_paused, overwrite, compiler)
+  finally:
+    if compiler:   # its programs are in the cache; a later command recompiles what it left
+      stop_processes([compiler[0][0]])
+      compiler[0][1].close()
+
+
+def _compile_records(workdir):
+  """The records the train_compile process wrote (its models' and the evaluation's)."""
+  out = {}
+  for kind in [k + COMPILE_SUFFIX for k in COMPILE_ORDER] + [TRAIN_COMPILE, "eval_compile"]:
+    path = workdir_lib.stage_record(workdir, kind)
+    if os.path.exists(path):
+      with open(path) as f:
+        out[kind] = json.load(f)
+  return out
+
+
+def _run_stages(c, workdir, name, overrides, plan, stages, seconds, t_all, deadline,
+                redraw_deadline, evaluate_paused, overwrite, compiler):
+  trained = train_stages(c)
   for stage in plan:
     t0 = time.perf_counter()
     print(f"[reproduce] {stage} ...", flush=True)
     if stage == "data" and c.parallel_train:
       # in a child too, so that this process holds no accelerator memory while the
       # three training processes run (it first touches the device for evaluation)
-      # the training programs compile beside it (train_precompile), on the predicted demos
-      extra = compile_stages(c)
-      stages.update(run_stage_processes(workdir, name, overrides, ["data"] + extra,
-                                        optional=extra, overwrite=overwrite))
+      # the training programs compile beside it and on into the training stage
+      # (train_precompile: one process, the planner's programs first, on the predicted demos)
+      if compile_order(c) and not compiler:
+        fraction = (None if "XLA_PYTHON_CLIENT_MEM_FRACTION" in os.environ
+                    else COMPILE_MEMORY_FRACTION)
+        compiler.append(start_stage_process(c, workdir, name, overrides, TRAIN_COMPILE, fraction,
+                                            overwrite=overwrite))
+      stages.update(run_stage_processes(workdir, name, overrides, ["data"],
+                                        overwrite=overwrite))
     elif stage == "data":
       stages[stage] = stage_data(c, workdir, overwrite)
     elif stage == "eval":
+      if compiler:   # it may still be compiling the evaluation programs: wait for them
+        try:
+          code = compiler[0][0].wait(timeout=COMPILE_WAIT_S)
+        except subprocess.TimeoutExpired:
+          stop_processes([compiler[0][0]])
+          code = f"nothing after {COMPILE_WAIT_S:.0f} s (stopped)"
+        print(f"[reproduce] {TRAIN_COMPILE} process exited with {code}", flush=True)
+        stages.update(_compile_records(workdir))
       results = stage_eval(c, workdir)
     elif stage == REDRAW and c.parallel_train:   # a child: this process stays off the device
       stages.update(run_stage_processes(workdir, name, overrides, [REDRAW],
@@ -750,10 +856,13 @@ def run(workdir, name="quick", overrides=(), time_budget=None, evaluate_paused=N
     elif stage == REDRAW:
       stages[stage] = stage_redraw(c, workdir, redraw_deadline, overwrite)
     elif stage == "train":
-      # the evaluation compiles beside the training when eval.precompile is on
-      extra = ("eval_compile",) if c.eval.precompile else ()
+      # the evaluation compiles beside the training when eval.precompile is on (in the
+      # train_compile process when it runs, after the training programs)
+      extra = ("eval_compile",) if c.eval.precompile and not compiler else ()
+      total = 0.9 - (COMPILE_MEMORY_FRACTION if compiler else 0.0)
       stages.update(run_stage_processes(workdir, name, overrides, trained + extra,
-                                        optional=extra, deadline=deadline, overwrite=overwrite))
+                                        optional=extra, deadline=deadline, overwrite=overwrite,
+                                        memory_total=total))
     else:
       stages[stage] = stage_train(c, workdir, stage, deadline, overwrite)
     seconds[stage] = time.perf_counter() - t0
@@ -788,7 +897,7 @@ def parse_args(argv):
                  help=f"one of {sorted(main_job.CONFIGS)} (experiments/configs/main_job.py), "
                       "or path/to/config.py[:arg]")
   p.add_argument("--stage", default=None,
-                 choices=("data",) + TRAIN_STAGES + (REDRAW, "eval_compile") + COMPILE_STAGES,
+                 choices=("data",) + TRAIN_STAGES + (REDRAW, "eval_compile", TRAIN_COMPILE),
                  help="run only this stage (training stages need DIR/data; eval_compile waits for "
                       "the training runs to start) and exit")
   p.add_argument("--time_budget", type=float, default=None, metavar="SECONDS",
@@ -824,8 +933,8 @@ def main(argv=None):
       return stage_data(c, a.workdir, a.overwrite)
     if a.stage == "eval_compile":
       return stage_eval_compile(c, a.workdir)
-    if a.stage in COMPILE_STAGES:
-      return stage_train_compile(c, a.workdir, a.stage[:-len(COMPILE_SUFFIX)])
+    if a.stage == TRAIN_COMPILE:
+      return stage_train_compile(c, a.workdir)
     if a.stage == REDRAW:
       return stage_redraw(c, a.workdir, a.deadline, a.overwrite)
     return stage_train(c, a.workdir, a.stage, a.deadline, a.overwrite)

@@ -61,9 +61,9 @@ def _common(variant):
   # one compiles while another trains; the data stage also runs in a child process);
   # off, every stage runs one after another in this process
   c.parallel_train = False
-  # with parallel_train: compile each model's training programs beside the data stage (a
-  # process per model, on the demos' predicted shapes and instructions) into the persistent
-  # cache, from which the training processes load them
+  # with parallel_train: from the data stage on, one process compiles the models' training
+  # programs (the planner's first; on the demos' predicted shapes and instructions), then the
+  # evaluation's, into the persistent cache; each training process waits for its own
   c.train_precompile = True
   # with a time budget: seconds kept for the evaluation and report after training stops
   c.eval_reserve_s = 120.0

@@ -270,16 +270,27 @@ def test_failed_stage_terminates_optional_ones(tmp_path, monkeypatch):
 
 @pytest.mark.slow
 def test_training_programs_compiled_beside_the_data_stage_are_those_trained(workdir):
-  # KIND_compile ran beside the data process, on the demos as predicted before they existed;
+  # train_compile ran beside the data process, on the demos as predicted before they existed;
   # the programs it compiled into the cache are the ones the training runs lowered on the demos
   from unipi_jax.eval import workdir as workdir_lib
   from unipi_jax.training import inputs as inputs_lib, loop
   c = reproduce.load_config("quick", TINY)
-  assert reproduce.compile_stages(c) == ["planner_compile", "tsr_compile", "idm_compile"]
-  for stage in reproduce.compile_stages(c):
-    with open(workdir_lib.stage_record(workdir, stage)) as f:
-      record = json.load(f)
-    assert record["compiled"] is True and record["seconds"] >= record["compile_s"] > 0
+  assert reproduce.compile_order(c) == ["planner", "idm", "tsr"]   # the planner first
+  with open(workdir_lib.stage_record(workdir, reproduce.TRAIN_COMPILE)) as f:
+    chain = json.load(f)
+  assert chain["order"] == ["planner", "idm", "tsr"] and chain["total_s"] > 0
+  for kind in chain["order"]:
+    with open(workdir_lib.stage_record(workdir, kind + reproduce.COMPILE_SUFFIX)) as f:
+      assert json.load(f)["seconds"] > 0
+  # the evaluation programs were compiled by the same process, after the training programs
+  assert not os.path.exists(os.path.join(workdir, "eval_compile.log"))
+  assert os.path.exists(os.path.join(workdir, reproduce.TRAIN_COMPILE + ".log"))
+  # the trainers waited for their programs: no compile process runs now, so none waits
+  assert reproduce.wait_for_compiled(workdir, "planner", timeout_s=1)      # its record is there
+  os.remove(workdir_lib.stage_record(workdir, "tsr" + reproduce.COMPILE_SUFFIX))
+  t0 = reproduce.time.perf_counter()
+  assert not reproduce.wait_for_compiled(workdir, "tsr", timeout_s=30)
+  assert reproduce.time.perf_counter() - t0 < 5
   predicted = reproduce.predicted_data(c)
   data_dir = os.path.join(workdir, workdir_lib.DATA)
   real, stride = inputs_lib.read_episodes(reproduce.training_config(c, "planner", data_dir))
