@@ -196,6 +196,16 @@ def generate(env_name, split, episodes, out_dir, resolution=(48, 64), seed=0, *,
                         progress=progress, compress=compress, frame_stride=frame_stride)
 
 
+def _demo_length_and_split(env, split, frame_stride):
+  """(episode length, split) of the demos of `env`, checked: the env can make demos of its
+  length, `frame_stride` divides it, and None is the env's own split."""
+  length = getattr(env.config, "episode_length", 0)   # a bare scene has none (nor an oracle)
+  env.check_demo_length(length)
+  if frame_stride < 1 or length % frame_stride:
+    raise ValueError(f"frame_stride={frame_stride} must be >= 1 and divide episode_length={length}")
+  return length, (env.config.split if split is None else split)
+
+
 def predicted_episodes(env, split, episodes, seed=0, *, frame_stride=1):
   """What `write_episodes(env, _, split, episodes, _, seed, frame_stride=...)` will store, as
   training reads it (frames, actions, instruction), without simulating anything.
@@ -206,13 +216,9 @@ def predicted_episodes(env, split, episodes, seed=0, *, frame_stride=1):
   compiled on these is the one compiled on the real demos, so it can be compiled while the
   demos are still being generated (the main job's `train_compile` stage).
   """
-  length = getattr(env.config, "episode_length", 0)
-  env.check_demo_length(length)
-  if frame_stride < 1 or length % frame_stride:
-    raise ValueError(f"frame_stride={frame_stride} must be >= 1 and divide episode_length={length}")
+  length, split = _demo_length_and_split(env, split, frame_stride)
   if episodes < 1:
     raise ValueError(f"episodes={episodes}; expected >= 1")
-  split = env.config.split if split is None else split
   goals = np.asarray(demo_goal_fn(env, seed, split)(np.arange(episodes, dtype=np.int32)))
   one = jax.eval_shape(make_batch_fn(env, length), jax.random.key(seed),
                        jnp.zeros((1,), jnp.int32), jnp.asarray(goals[:1]))
@@ -234,13 +240,9 @@ def write_episodes(env, env_name, split, episodes, out_dir, seed=0, *, batch_siz
   `instruction_width([env])`); ``goal_width`` pads the stored goals with -1 to that many
   columns (recorded with the env's own ``goal_size`` in the manifest's config).
   """
-  length = getattr(env.config, "episode_length", 0)   # a bare scene has none (nor an oracle)
-  env.check_demo_length(length)
-  if frame_stride < 1 or length % frame_stride:
-    raise ValueError(f"frame_stride={frame_stride} must be >= 1 and divide episode_length={length}")
+  length, split = _demo_length_and_split(env, split, frame_stride)
   if batch_size < 1:
     raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-  split = env.config.split if split is None else split
   batch_size = min(batch_size, episodes)
   goal_fn = demo_goal_fn(env, seed, split)
   env.check_goals(goal_fn(np.arange(batch_size)))   # a task's bad goals fail before the compile
