@@ -556,27 +556,19 @@ def closed_loop_setup(c):
 
 def stage_eval(c, workdir):
   """Evaluates; returns the results, with how much compile time the persistent cache saved."""
-  saved = []
-
-  def listen(event, seconds, **kwargs):
-    if event == "/jax/compilation_cache/compile_time_saved_sec":
-      saved.append(seconds)
-  monitoring.register_event_duration_secs_listener(listen)
   options, args = eval_setup(c)
   dirs = eval_dirs(c, workdir)
   if dirs:
     print(f"[reproduce] eval: the IDM of {dirs[workdir_lib.IDM]} (fine-tuned on redrawn demos)",
           flush=True)
-  try:
+  with _CacheSavings() as saved:
     if eval_tasks(c):
       results = policies.evaluate_tasks(workdir, options, tasks=eval_tasks(c),
                                         max_videos=c.eval.videos, **args)
     else:
       results = policies.evaluate_workdir(workdir, options, max_videos=c.eval.videos, dirs=dirs,
                                           **args)
-  finally:
-    monitoring.unregister_event_duration_listener(listen)
-  results["compile_s_saved_by_cache"] = float(sum(saved))
+  results["compile_s_saved_by_cache"] = float(saved.seconds)
   if eval_tasks(c):
     return results
   closed_setup = closed_loop_setup(c)
