@@ -20,8 +20,9 @@ the training runs. Writes DIR/eval_<policy>/{results.json, report.md, *.gif}
 and prints the results table; with --tasks / --suite, DIR/eval_<policy>/<task>/ per task
 and DIR/eval_<policy>/{results.json, report.md} with the per-task table. With --pretrained, DIR is an exported folder
 (default pretrained/paint_place, see experiments/export_pretrained.py), the
-episodes and sampling settings default to those recorded with the weights, and
-the output goes to runs/pretrained_eval.
+episodes and sampling settings default to those recorded with the weights (on a
+CPU, with the fewer sampling steps of their CPU profile, PROVENANCE.json "eval_cpu"),
+and the output goes to runs/pretrained_eval.
 """
 import argparse
 import json
@@ -103,14 +104,23 @@ def apply_defaults(a):
     if not os.path.exists(prov_path):
       raise FileNotFoundError(f"--pretrained {a.pretrained}: no {pretrained.PROVENANCE_FILE} "
                               "(expected a folder written by experiments.export_pretrained)")
-    sampling = pretrained.shipped_eval(a.pretrained)
+    # on a CPU the folder's CPU profile (fewer sampling steps), where it has one
+    cpu = jax.default_backend() == "cpu"
+    sampling = pretrained.shipped_eval(a.pretrained, cpu=cpu)
+    table = pretrained.shipped_eval(a.pretrained)
     a.workdir = a.pretrained
     a.episodes = PRETRAINED_EPISODES if a.episodes is None else a.episodes
     a.out = a.out or PRETRAINED_OUT
+    profiled = []
     for k in ("num_steps", "tsr_num_steps", "guidance_weight", "tsr_guidance_weight",
               "suction_threshold"):
       if getattr(a, k) is None and k in sampling:
         setattr(a, k, sampling[k])
+        if sampling[k] != table.get(k):
+          profiled.append(f"--{k} {sampling[k]} (the shipped table's: {table.get(k)})")
+    if profiled:
+      print(f"[evaluate] on the CPU, the shipped CPU sampling: {', '.join(profiled)}; give the "
+            "flags to change them", flush=True)
   if a.workdir is None:
     raise ValueError("give --workdir DIR (a main-job workdir) or --pretrained [DIR]")
   # a main-job workdir whose redraw stage fine-tuned the IDM: that IDM, at its threshold

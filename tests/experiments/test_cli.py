@@ -73,6 +73,29 @@ def test_the_shipped_suction_threshold_is_the_default_of_pretrained(tmp_path):
   assert a.suction_threshold == 0.5                       # a run of one's own: the executor's default
 
 
+def test_the_shipped_cpu_profile_sets_the_steps_on_a_cpu_only(tmp_path, monkeypatch, capsys):
+  from experiments import evaluate
+  shipped = tmp_path / "shipped"
+  os.makedirs(shipped)
+  prov = {"eval": {"num_steps": 16, "tsr_num_steps": 8, "guidance_weight": 1.0},
+          "eval_cpu": {"num_steps": 8, "tsr_num_steps": 4}}
+  (shipped / "PROVENANCE.json").write_text(json.dumps(prov))
+  a = evaluate.apply_defaults(evaluate.parse_args(["--pretrained", str(shipped)]))
+  assert (a.num_steps, a.tsr_num_steps, a.guidance_weight) == (8, 4, 1.0)   # this is a CPU
+  assert "--num_steps 8 (the shipped table's: 16)" in capsys.readouterr().out
+  a = evaluate.apply_defaults(evaluate.parse_args(["--pretrained", str(shipped),
+                                                   "--num_steps", "16"]))
+  assert (a.num_steps, a.tsr_num_steps) == (16, 4)                           # the flag wins
+  monkeypatch.setattr(evaluate.jax, "default_backend", lambda: "gpu")
+  a = evaluate.apply_defaults(evaluate.parse_args(["--pretrained", str(shipped)]))
+  assert (a.num_steps, a.tsr_num_steps) == (16, 8)                           # the table's
+  monkeypatch.undo()
+  prov["eval_cpu"] = {"num_steps": 8, "guidance_weight": 0.0}                # steps only
+  (shipped / "PROVENANCE.json").write_text(json.dumps(prov))
+  with pytest.raises(ValueError, match="PROVENANCE.json.*eval_cpu.*guidance_weight"):
+    evaluate.apply_defaults(evaluate.parse_args(["--pretrained", str(shipped)]))
+
+
 def test_train_batch_size_zero_and_changed_config(tmp_path):
   out = _run("experiments.train", f"--config={IDM}:tiny", f"--workdir={tmp_path / 'w'}",
              "--config.train.batch_size=0")

@@ -43,13 +43,32 @@ DTYPES = ("bfloat16", "float16", "float32")
 MAX_FILE_BYTES = 15 * 2**20
 
 
-def shipped_eval(folder: str) -> dict:
-  """The evaluation settings recorded with shipped weights (PROVENANCE.json's "eval"; {} if none)."""
+# the settings a CPU profile ("eval_cpu") may change: the sampling budget only
+CPU_EVAL_KEYS = ("num_steps", "tsr_num_steps")
+
+
+def shipped_eval(folder: str, *, cpu: bool = False) -> dict:
+  """The evaluation settings recorded with shipped weights (PROVENANCE.json's "eval"; {} if none).
+
+  With `cpu`, the folder's CPU profile ("eval_cpu": fewer sampling steps, so that a 2-core
+  machine evaluates in minutes; measured against "eval" on the same scenes) replaces the
+  steps it names. A profile naming any other key is a ValueError naming the file.
+  """
   path = os.path.join(folder, PROVENANCE_FILE)
   if not os.path.exists(path):
     return {}
   with open(path) as f:
-    return json.load(f).get("eval", {})
+    prov = json.load(f)
+  ev = dict(prov.get("eval", {}))
+  if cpu and "eval_cpu" in prov:
+    profile = prov["eval_cpu"]
+    bad = sorted(set(profile) - set(CPU_EVAL_KEYS))
+    steps_ok = all(isinstance(v, int) and v >= 1 for v in profile.values())
+    if bad or not steps_ok:
+      raise ValueError(f"{path}: \"eval_cpu\" is {profile!r}; expected positive integer "
+                       f"steps for keys among {CPU_EVAL_KEYS}")
+    ev.update(profile)
+  return ev
 
 
 def is_exported(folder: str) -> bool:
