@@ -106,8 +106,8 @@ def apply_defaults(a):
                               "(expected a folder written by experiments.export_pretrained)")
     # on a CPU the folder's CPU profile (fewer sampling steps), where it has one
     cpu = jax.default_backend() == "cpu"
-    sampling = pretrained.shipped_eval(a.pretrained, cpu=cpu)
     table = pretrained.shipped_eval(a.pretrained)
+    sampling = pretrained.shipped_eval(a.pretrained, cpu=True) if cpu else table
     a.workdir = a.pretrained
     a.episodes = PRETRAINED_EPISODES if a.episodes is None else a.episodes
     a.out = a.out or PRETRAINED_OUT

@@ -94,6 +94,11 @@ def test_the_shipped_cpu_profile_sets_the_steps_on_a_cpu_only(tmp_path, monkeypa
   (shipped / "PROVENANCE.json").write_text(json.dumps(prov))
   with pytest.raises(ValueError, match="PROVENANCE.json.*eval_cpu.*guidance_weight"):
     evaluate.apply_defaults(evaluate.parse_args(["--pretrained", str(shipped)]))
+  for bad in (0, True, 8.0):                                                 # positive ints
+    prov["eval_cpu"] = {"num_steps": bad}
+    (shipped / "PROVENANCE.json").write_text(json.dumps(prov))
+    with pytest.raises(ValueError, match="eval_cpu.*positive integer"):
+      evaluate.apply_defaults(evaluate.parse_args(["--pretrained", str(shipped)]))
 
 
 def test_train_batch_size_zero_and_changed_config(tmp_path):

@@ -63,7 +63,7 @@ def shipped_eval(folder: str, *, cpu: bool = False) -> dict:
   if cpu and "eval_cpu" in prov:
     profile = prov["eval_cpu"]
     bad = sorted(set(profile) - set(CPU_EVAL_KEYS))
-    steps_ok = all(isinstance(v, int) and v >= 1 for v in profile.values())
+    steps_ok = all(type(v) is int and v >= 1 for v in profile.values())   # not a bool
     if bad or not steps_ok:
       raise ValueError(f"{path}: \"eval_cpu\" is {profile!r}; expected positive integer "
                        f"steps for keys among {CPU_EVAL_KEYS}")
