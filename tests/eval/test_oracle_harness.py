@@ -115,3 +115,34 @@ def test_a_split_run_alone_draws_the_scenes_it_has_beside_the_others(env, tmp_pa
   np.testing.assert_array_equal(reversed_[1][1], both[0][1])
   assert rollout.split_seed(5, "novel", 0) == 1005 and rollout.split_seed(5, None, 2) == 2005
   np.testing.assert_array_equal(both[1][1], jax.random.key_data(rollout.episode_keys(1005, np.arange(3))))
+
+
+@pytest.mark.parametrize("num_plans", [1, 2])
+def test_the_gif_shows_the_plan_in_force(env, tmp_path, num_plans):
+  """Closed loop (several plans an episode), the GIF's left half is `plan_frames`, the frame each
+  action aimed at; open loop it stays the first plan."""
+  import imageio.v3 as iio
+  from unipi_jax.eval import harness
+  n, h, w = 4, 2, 2
+  # distinct rollout frames (a GIF writer may merge identical consecutive frames)
+  frames = (np.arange(n + 1, dtype=np.uint8) * 10)[:, None, None, None] * np.ones((h, w, 3), np.uint8)
+
+  def fake(goal, keys):
+    b = goal.shape[0]
+    plans = np.zeros((b, num_plans, n, h, w, 3), np.uint8)
+    plans[:, 0] = 40                                              # the first plan: all 40
+    plan_frames = np.repeat((np.arange(1, n + 1, dtype=np.uint8) * 50)[None, :, None, None, None],
+                            b, 0) * np.ones((1, 1, h, w, 3), np.uint8)
+    return rollout.Rollout(success=np.zeros(b, bool), goal=np.asarray(goal),
+                           frames=frames[None].repeat(b, 0), plans=plans,
+                           controls=np.zeros((b, 4 * n, 7), np.float32),
+                           progress=np.zeros((b, 0), bool), plan_frames=plan_frames)
+
+  harness.evaluate(fake, env, str(tmp_path), episodes=2, batch_size=2, seed=0, splits=("seen",),
+                   max_videos=1, bootstrap=0)
+  gif = iio.imread(str(tmp_path / "seen_00.gif"), index=None)
+  left = gif[:, 0, 0, 0]          # the top-left pixel of each frame: [x0, plan...]
+  want = [0, 50, 100, 150, 200] if num_plans == 2 else [0, 40, 40, 40, 40]
+  np.testing.assert_allclose(left, want, atol=2)
+  md = (tmp_path / "report.md").read_text()
+  assert ("Plans in force" in md) == (num_plans == 2)

@@ -84,6 +84,13 @@ def test_open_and_closed_loop(replan_every, num_plans):
   k = min(replan_every, num_actions)
   starts = 0.1 * k * np.arange(num_plans)   # each plan is made from the observation at its start
   np.testing.assert_allclose(out["plans"][0, :, 0, 0, 0, 0], starts + 0.1, atol=1e-6)
+  # the frame each action aimed at: action i of the plan made at step s is that plan's frame
+  # i - s, 0.1 (i + 1) under perfect tracking; the executed parts of the plans, joined
+  assert out["plan_frames"].shape == (B, num_actions, H, W, C)
+  np.testing.assert_allclose(out["plan_frames"][0, :, 0, 0, 0], want[1:], atol=1e-6)
+  lengths = Pol.segment_lengths(num_actions, replan_every)
+  joined = np.concatenate([out["plans"][:, p, :n] for p, n in enumerate(lengths)], axis=1)
+  np.testing.assert_array_equal(out["plan_frames"], joined)
   assert out["controls"].shape == (B, num_actions * STRIDE, 7)
   # interpolation inside the first action: 0 -> 0.1 over 4 control steps
   np.testing.assert_allclose(out["controls"][0, :4, 0], [0.025, 0.05, 0.075, 0.1], atol=1e-6)

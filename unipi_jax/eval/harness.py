@@ -52,6 +52,8 @@ def _gif_entries(out_dir, split, out, max_videos, instruction):
     return []
   frames = out.frames
   plans = out.plans[:, 0] if out.plans.shape[1] else None  # the oracle makes no plan
+  if out.plans.shape[1] > 1 and out.plan_frames is not None:
+    plans = out.plan_frames        # closed loop: the frames of the plan in force at each action
   texts = [instruction(g) for g in out.goal]
   return report.write_plan_gifs(out_dir, split, frames[:, 0], plans, frames, texts,
                                 out.success, max_videos=max_videos)
@@ -101,7 +103,7 @@ def evaluate(episode_fn: Callable, env, out_dir: str, *, episodes: int,
     raise ValueError(f"episodes={episodes}; expected >= 1")
   os.makedirs(out_dir, exist_ok=True)
   outcomes, kinds, per_episode, videos, seconds, progress = {}, {}, {}, {}, {}, {}
-  has_plans = True
+  has_plans, replanned = True, False
   def one(i):
     return run_split(episode_fn, env, splits[i], episodes=episodes, batch_size=batch_size,
                      seed=rollout_lib.split_seed(seed, splits[i], i), encode=encode)
@@ -126,6 +128,7 @@ def evaluate(episode_fn: Callable, env, out_dir: str, *, episodes: int,
         entry["reached"] = [s for s, f in zip(stages, flags) if f]
     videos[name] = _gif_entries(out_dir, name, out, max_videos, env.instruction)
     has_plans = has_plans and out.plans.shape[1] > 0
+    replanned = replanned or (out.plans.shape[1] > 1 and out.plan_frames is not None)
     seconds[name] = dt
   table = metrics.results_table(outcomes, kinds, bootstrap=bootstrap, kind_names=env.GOAL_KINDS)
   failures = metrics.failure_breakdowns(progress, kinds, stages, env.GOAL_KINDS)
@@ -141,8 +144,10 @@ def evaluate(episode_fn: Callable, env, out_dir: str, *, episodes: int,
   table_md = metrics.table_markdown(table)
   if failures["breakdown_markdown"]:
     table_md += "\n" + failures["breakdown_markdown"]
-  md = report.report_markdown(title, table_md, settings, videos, timing,
-                              **({} if has_plans else {"gallery": "Executed rollouts"}))
+  gallery = ({"gallery": "Executed rollouts"} if not has_plans else
+             {"gallery": "Plans in force (left: each action's target frame, replanned from the "
+                         "observation) and executed rollouts (right)"} if replanned else {})
+  md = report.report_markdown(title, table_md, settings, videos, timing, **gallery)
   atomic.write_bytes(os.path.join(out_dir, REPORT_FILE), md.encode())
   results["markdown_table"] = metrics.table_markdown(table)
   results["breakdown_markdown"] = failures["breakdown_markdown"]

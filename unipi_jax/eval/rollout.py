@@ -43,6 +43,9 @@ class Rollout:
     controls: float32[B, S, 7] the control actions sent to the environment.
     progress: bool[B, K] the env's task-progress flags on the final state
       (`env.progress`, stages `env.PROGRESS_STAGES`; K = 0 for an env without them).
+    plan_frames: uint8[B, N, H, W, 3] the plan frame each action aimed at, the executed
+      part of every plan joined (UniPi's episodes; None for other policies). Open loop it is
+      the first plan; closed loop it shows the replanned frames the executor followed.
   """
   success: jax.Array
   goal: jax.Array
@@ -50,6 +53,7 @@ class Rollout:
   plans: jax.Array
   controls: jax.Array
   progress: jax.Array
+  plan_frames: Optional[jax.Array] = None
 
 
 def final_progress(env, final) -> jax.Array:
@@ -184,7 +188,8 @@ def unipi_episodes(env, agent: UniPiAgent, params: dict, goal: jax.Array, keys: 
   return Rollout(success=jax.vmap(env.success)(final), goal=goal,
                  frames=to_uint8(out["frames"]),
                  plans=out["plans"] if float_plans else to_uint8(out["plans"]),
-                 controls=out["controls"], progress=final_progress(env, final))
+                 controls=out["controls"], progress=final_progress(env, final),
+                 plan_frames=to_uint8(out["plan_frames"]))
 
 
 def oracle_episodes(env, goal: jax.Array, keys: jax.Array, *, num_steps: int, frame_stride: int,

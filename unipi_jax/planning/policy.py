@@ -251,6 +251,8 @@ def run_policy(fns: EpisodeFns, state: Any, rng: jax.Array, *, num_actions: int,
                 (index 0 = x0),
       "plans": float[B, num_plans, T, H, W, C] every plan made,
       "plan_actions": float[B, num_plans, T, dim] decoded IDM outputs of every plan,
+      "plan_frames": float[B, num_actions, H, W, C] the plan frame each action aimed at (the
+                     executed part of each plan, joined: what the closed loop followed),
       "controls": float[B, num_actions * frame_stride, 7] control actions sent).
   """
   cfg = cfg.validate()
@@ -265,7 +267,7 @@ def run_policy(fns: EpisodeFns, state: Any, rng: jax.Array, *, num_actions: int,
     acts = fns.actions(x0, video)
     state, prev, frames, controls = execute_actions(
         fns.step, state, prev, acts[:, :k], cfg, fns.observe)
-    return (state, prev), (video, acts, frames, controls)
+    return (state, prev), (video, acts, frames, controls, video[:, :k])
 
   x_first = fns.observe(state)
   carry, groups = scan_segments(segment, (state, fns.arm_joints(state)), rng, lengths)
@@ -273,4 +275,5 @@ def run_policy(fns: EpisodeFns, state: Any, rng: jax.Array, *, num_actions: int,
   frames = jnp.concatenate([x_first[:, None], join_segments(groups, 2, per_action=True)], axis=1)
   controls = join_segments(groups, 3, per_action=True)
   return carry[0], {"frames": frames, "plans": video, "plan_actions": acts,
+                    "plan_frames": join_segments(groups, 4, per_action=True),
                     "controls": controls}
