@@ -72,6 +72,10 @@ def parse_args(argv):
   p.add_argument("--no_tsr", action="store_true", help="plan without temporal super-resolution")
   p.add_argument("--replan_every", type=int, default=0,
                  help="closed loop: replan after this many plan actions (0: open loop)")
+  p.add_argument("--replan_t_start", type=float, default=1.0,
+                 help="closed loop: each replan denoises the previous plan's remainder from this "
+                      "noise level in (0, 1] with that share of the sampling steps (1: a fresh "
+                      "plan from pure noise)")
   p.add_argument("--action_mode", default="interpolate", choices=("interpolate", "hold"))
   p.add_argument("--suction_threshold", type=float, default=None,
                  help="suction is on where the IDM's suction probability exceeds this (default "
@@ -153,6 +157,9 @@ def check_args(a):
   if (a.plans_dir is None) != (a.policy != "plans"):
     raise ValueError(f"--plans_dir={a.plans_dir!r} with --policy {a.policy}: --policy plans "
                      "executes the plans of --plans_dir, and only it reads them")
+  if a.replan_t_start != 1.0 and a.replan_every <= 0:
+    raise ValueError(f"--replan_t_start={a.replan_t_start} warm-starts the closed loop's replans; "
+                     "expected --replan_every K > 0 with it (open loop plans once)")
   for name in ("episodes", "batch", "num_steps"):
     if getattr(a, name) < 1:
       raise ValueError(f"--{name}={getattr(a, name)}; expected >= 1")
@@ -168,6 +175,7 @@ def eval_section(a):
       tsr_guidance_weight=(a.guidance_weight if a.tsr_guidance_weight is None
                            else a.tsr_guidance_weight),
       tsr_num_steps=a.tsr_num_steps or a.num_steps, replan_every=a.replan_every,
+      replan_t_start=a.replan_t_start,
       action_mode=a.action_mode, suction_threshold=a.suction_threshold,
       num_actions=a.num_actions, use_tsr=not a.no_tsr,
       videos=a.videos))

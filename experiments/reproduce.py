@@ -638,7 +638,9 @@ def write_report(workdir, c, name, stages, seconds, results):
   else:
     tables = {"ours, open loop": results["table"]}
     if "closed_loop" in results:
-      tables[f"ours, closed loop (replan every {c.eval.closed_replan_every})"] = (
+      t_start = float(c.eval.get("replan_t_start", 1.0))
+      warm = f", warm-started from t = {t_start:g}" if t_start < 1.0 else ""
+      tables[f"ours, closed loop (replan every {c.eval.closed_replan_every}{warm})"] = (
           results["closed_loop"]["table"])
     table_md = results["markdown_table"] + "\n\n" + comparison_markdown(tables) + "\n"
   if results.get("breakdown_markdown"):

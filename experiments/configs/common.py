@@ -126,6 +126,9 @@ def eval_config():
       guidance_weight=1.0, tsr_guidance_weight=1.0,
       sampler="ddim", num_steps=8, tsr_num_steps=4,
       replan_every=0,            # > 0: closed loop, replan after this many plan actions
+      # closed loop: < 1 warm-starts each replan from the previous plan's remainder, noised to
+      # this level (planning.policy); 1 replans from pure noise
+      replan_t_start=1.0,
       action_mode="interpolate",
       # the IDM's suction probability above which suction is on (planning.policy)
       suction_threshold=0.5,

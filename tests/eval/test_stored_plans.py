@@ -102,3 +102,31 @@ def test_other_scenes_and_closed_loop_are_refused(stored, workdir, env, tmp_path
   (tmp_path / "plans-seen.npz").write_bytes(b"not an npz")
   with pytest.raises(ValueError, match="plans-seen.npz is not a plan file"):
     stored_plans.load(str(tmp_path))
+
+
+def test_warm_started_replans_run_through_the_harness_episode(stored, workdir, idm_run, env):
+  """The closed loop with replan_t_start 0.5 (rollout.warm_replan: the planner's SDEdit of the
+  previous plan's remainder) on the stand-in agent: the first plan is the fresh closed loop's,
+  the replan differs from a fresh one, and the GIF frames are the executed parts joined."""
+  goals = stored[2]
+  idm = load_trained(idm_run, frame_shape=(env.config.height, env.config.width, 3))
+  execution = agent_lib.idm_execution(idm, ExecutionConfig())
+  planner = PlannerModels(
+      coarse_apply=lambda p, z, logsnr, cond: 0.5 * cond["first_frame"][:, None] + 0.5 * jnp.tanh(z),
+      tsr_apply=None, schedule=diffusion.cosine_schedule(), coarse_frames=20, fine_frames=20,
+      frame_stride=execution.frame_stride, prediction="x0")
+  params = {"coarse": {}, "tsr": None, "idm": idm.params}
+  outs = {}
+  for t_start in (1.0, 0.5):
+    closed = dataclasses.replace(execution, replan_every=10, replan_t_start=t_start)
+    agent = rollout.UniPiAgent(
+        planner=planner, idm_apply=rollout.idm_pair_apply(idm.model, execution.action_space),
+        coarse=SampleConfig(0.0, "ddim", 2), tsr=SampleConfig(0.0, "ddim", 2), execution=closed)
+    f = policies.unipi_episode_fn(env, agent, params, 20)
+    outs[t_start] = rollout.run_batches(f, goals[:BATCH], BATCH, SEED, _encode)
+  fresh, warm = outs[1.0], outs[0.5]
+  assert warm.plans.shape == fresh.plans.shape == (BATCH, 2, 20, 24, 32, 3)
+  np.testing.assert_array_equal(warm.plans[:, 0], fresh.plans[:, 0])    # the first plan: fresh
+  assert not np.array_equal(warm.plans[:, 1], fresh.plans[:, 1])
+  np.testing.assert_array_equal(
+      warm.plan_frames, np.concatenate([warm.plans[:, 0, :10], warm.plans[:, 1, :10]], axis=1))

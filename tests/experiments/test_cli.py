@@ -58,6 +58,24 @@ def test_the_suction_threshold_reaches_the_executor():
     policies.options_from_config(e)
 
 
+def test_the_replan_noise_level_reaches_the_executor_and_needs_a_closed_loop():
+  from experiments import evaluate
+  from unipi_jax.eval import policies
+  argv = ["--workdir", "w", "--episodes", "1", "--replan_t_start", "0.4"]
+  a = evaluate.apply_defaults(evaluate.parse_args(argv + ["--replan_every", "5"]))
+  evaluate.check_args(a)
+  opts = policies.options_from_config(evaluate.eval_section(a))
+  assert (opts.execution.replan_every, opts.execution.replan_t_start) == (5, 0.4)
+  assert policies.options_from_config(evaluate.eval_section(evaluate.apply_defaults(
+      evaluate.parse_args(argv[:4])))).execution.replan_t_start == 1.0     # the default
+  with pytest.raises(ValueError, match="--replan_t_start=0.4 .* --replan_every K > 0"):
+    evaluate.check_args(evaluate.apply_defaults(evaluate.parse_args(argv)))
+  e = evaluate.eval_section(a)
+  e.replan_t_start = 0.0
+  with pytest.raises(ValueError, match="replan_t_start=0.0; expected a noise level in"):
+    policies.options_from_config(e)
+
+
 def test_the_shipped_suction_threshold_is_the_default_of_pretrained(tmp_path):
   from experiments import evaluate
   shipped = tmp_path / "shipped"

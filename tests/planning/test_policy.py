@@ -103,3 +103,33 @@ def test_replan_longer_than_horizon_is_rejected():
   with pytest.raises(ValueError, match="exceeds the plan horizon"):
     Pol.run_policy(fns, state, jax.random.PRNGKey(0), num_actions=8,
                    cfg=Pol.ExecutionConfig(frame_stride=STRIDE, replan_every=8))
+
+
+def test_warm_replans_start_from_the_previous_plan():
+  """replan_t_start < 1: the first plan is fresh, every later one is `replan` of the previous
+  plan shifted by the actions it ran (its last frame repeated past its end)."""
+  calls, seen = [], []
+  fns = _toy_fns(calls)
+
+  def replan(x0, video, rng):   # records what it was given; returns it plus 1 (a marker)
+    seen.append(video)
+    return video + 1.0
+
+  fns = Pol.EpisodeFns(fns.step, fns.observe, fns.arm_joints, fns.plan, fns.actions, replan)
+  state = {"q": jnp.zeros((B, 6)), "n": jnp.zeros((B,), jnp.int32)}
+  cfg = Pol.ExecutionConfig(frame_stride=STRIDE, replan_every=4, replan_t_start=0.5)
+  _, out = Pol.run_policy(fns, state, jax.random.PRNGKey(0), num_actions=8, cfg=cfg)
+  plans = np.asarray(out["plans"][0, :, :, 0, 0, 0])          # [2 plans, HORIZON]
+  first = 0.1 * np.arange(1, HORIZON + 1)                      # the fresh plan from x0 = 0
+  np.testing.assert_allclose(plans[0], first, atol=1e-6)
+  shifted = first[np.minimum(np.arange(HORIZON) + 4, HORIZON - 1)]
+  np.testing.assert_allclose(plans[1], shifted + 1.0, atol=1e-6)
+  np.testing.assert_allclose(Pol.shift_plan(jnp.asarray(first)[None], 4)[0], shifted)
+  # the executed parts: the first plan's frames 0-3, then the replan's 0-3
+  np.testing.assert_allclose(out["plan_frames"][0, :, 0, 0, 0],
+                             np.concatenate([first[:4], shifted[:4] + 1.0]), atol=1e-6)
+  with pytest.raises(ValueError, match="EpisodeFns.replan is None"):
+    Pol.run_policy(_toy_fns([]), state, jax.random.PRNGKey(0), num_actions=8, cfg=cfg)
+  for bad in (0.0, 1.5, True):
+    with pytest.raises(ValueError, match="replan_t_start"):
+      Pol.ExecutionConfig(replan_t_start=bad).validate()

@@ -26,11 +26,21 @@ interpolate/hold logic to that joint target.
 Open-loop (the paper's default) executes all H actions of one plan;
 closed-loop replans from the current observation every `replan_every` actions
 (model-predictive control). Both are pure and scan over the episode.
+
+Warm-started replanning (`replan_t_start` < 1). A fresh plan at every replan is a
+new sample: where the instruction leaves the planner a choice it may make a
+different one each time, and one wrong choice in any plan fails the episode. With
+`replan_t_start` t < 1 a replan starts from the previous plan instead: its frames
+not yet reached, shifted to the new start (the last frame repeated past its end,
+as the planner's training clips are padded), are noised to level t and denoised
+from the current observation (SDEdit, `EpisodeFns.replan`). The new plan keeps the
+old one's course where the observation agrees with it and corrects it where it
+does not.
 """
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable
+from typing import Any, Callable, Optional
 
 import jax
 import jax.numpy as jnp
@@ -53,6 +63,8 @@ class ExecutionConfig:
     action_space: the plan-level action space (`planning.actions.SPACES`); set
       from the inverse dynamics run that produces the actions.
     ik_iterations: IK iterations per tool-tip action ("tip" space only).
+    replan_t_start: closed loop: the noise level in (0, 1] from which a replan denoises the
+      previous plan's remainder (`EpisodeFns.replan`); 1 replans from pure noise.
   """
   frame_stride: int = 4
   action_mode: str = "interpolate"
@@ -60,6 +72,7 @@ class ExecutionConfig:
   suction_threshold: float = 0.5
   action_space: str = actions_lib.LEGACY_SPACE
   ik_iterations: int = 30
+  replan_t_start: float = 1.0
 
   @property
   def space(self) -> actions_lib.ActionSpace:
@@ -75,6 +88,9 @@ class ExecutionConfig:
       raise ValueError(f"frame_stride={self.frame_stride!r}; expected >= 1")
     if int(self.replan_every) < 1:
       raise ValueError(f"replan_every={self.replan_every!r}; expected >= 1")
+    if (isinstance(self.replan_t_start, bool) or not isinstance(self.replan_t_start, (int, float))
+        or not 0.0 < float(self.replan_t_start) <= 1.0):
+      raise ValueError(f"replan_t_start={self.replan_t_start!r}; expected a noise level in (0, 1]")
     if not 0.0 < float(self.suction_threshold) < 1.0:
       raise ValueError(f"suction_threshold={self.suction_threshold!r}; expected a probability "
                        "in (0, 1)")
@@ -229,12 +245,23 @@ class EpisodeFns:
     arm_joints: batched `state -> float[B,6]` current arm joint angles.
     plan: `(first_frame [B,H,W,C], rng) -> video [B,T,H,W,C]`.
     actions: `(first_frame, video) -> float[B,T,dim]` (e.g. `infer_actions`).
+    replan: `(first_frame, video [B,T,H,W,C], rng) -> video`, the planner's version of a
+      given plan from a new observation (e.g. `planner.denoise_plan` at
+      `ExecutionConfig.replan_t_start`); needed for warm-started replanning only.
   """
   step: Callable
   observe: Callable
   arm_joints: Callable
   plan: Callable
   actions: Callable
+  replan: Optional[Callable] = None
+
+
+def shift_plan(video: jax.Array, k: int) -> jax.Array:
+  """A plan [B,T,...] made k actions ago, seen from now: frame i is its frame k + i, its last
+  frame repeated past its end (how the planner's training clips are padded)."""
+  t = video.shape[1]
+  return video[:, jnp.minimum(jnp.arange(t) + int(k), t - 1)]
 
 
 def run_policy(fns: EpisodeFns, state: Any, rng: jax.Array, *, num_actions: int,
@@ -257,20 +284,38 @@ def run_policy(fns: EpisodeFns, state: Any, rng: jax.Array, *, num_actions: int,
   """
   cfg = cfg.validate()
   lengths = segment_lengths(num_actions, cfg.replan_every)
+  warm = float(cfg.replan_t_start) < 1.0 and len(lengths) > 1
+  if warm and fns.replan is None:
+    raise ValueError(f"replan_t_start={cfg.replan_t_start} warm-starts the replans from the "
+                     "previous plan; EpisodeFns.replan is None (expected the planner's "
+                     "denoise-a-given-plan function)")
+
+  def make_plan(x0, seg_rng, last):
+    if not warm:
+      return fns.plan(x0, seg_rng)
+    video, first = last
+    # every plan after the first: the previous plan's remainder (it ran lengths[0] actions)
+    return jax.lax.cond(first, lambda: fns.plan(x0, seg_rng),
+                        lambda: fns.replan(x0, shift_plan(video, lengths[0]), seg_rng))
 
   def segment(carry, seg_rng, k):
-    state, prev = carry
+    state, prev, last = carry
     x0 = fns.observe(state)
-    video = fns.plan(x0, seg_rng)
+    video = make_plan(x0, seg_rng, last)
     if k > video.shape[1]:
       raise ValueError(f"replan_every={k} exceeds the plan horizon {video.shape[1]}")
     acts = fns.actions(x0, video)
     state, prev, frames, controls = execute_actions(
         fns.step, state, prev, acts[:, :k], cfg, fns.observe)
-    return (state, prev), (video, acts, frames, controls, video[:, :k])
+    last = (video, jnp.zeros((), bool)) if warm else last
+    return (state, prev, last), (video, acts, frames, controls, video[:, :k])
 
   x_first = fns.observe(state)
-  carry, groups = scan_segments(segment, (state, fns.arm_joints(state)), rng, lengths)
+  last = ()
+  if warm:   # the plan shape, without planning: the first segment plans afresh
+    shape = jax.eval_shape(fns.plan, x_first, rng)
+    last = (jnp.zeros(shape.shape, shape.dtype), jnp.ones((), bool))
+  carry, groups = scan_segments(segment, (state, fns.arm_joints(state), last), rng, lengths)
   video, acts = join_segments(groups, 0), join_segments(groups, 1)
   frames = jnp.concatenate([x_first[:, None], join_segments(groups, 2, per_action=True)], axis=1)
   controls = join_segments(groups, 3, per_action=True)
