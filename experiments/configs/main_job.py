@@ -184,6 +184,9 @@ def gpu_long_config():
   c.eval_reserve_s = 230.0
   c.eval.closed_replan_every = 5
   c.eval.closed_episodes = 200
+  # each replan denoises the previous plan's remainder from noise level 0.5 (BUILD.md,
+  # "Warm-started replanning": fresh replans halve success, warm ones match the open loop)
+  c.eval.replan_t_start = 0.5
   c.eval.ladder = "replay,idm"
   return _redraw_gpu(c)
 
@@ -250,6 +253,7 @@ def gpu_more_config():
   # open and closed loop side by side (replanning every 5 plan actions, 200 scenes per split)
   c.eval.closed_replan_every = 5
   c.eval.closed_episodes = 200
+  c.eval.replan_t_start = 0.5      # warm-started replans, as gpu_long
   c.eval_reserve_s = 200.0
   return _redraw_gpu(c)
 

@@ -72,6 +72,15 @@ def test_precompiled_evaluation_is_the_evaluated_program(workdir):
   assert closed_text == policies.lower_workdir(workdir, c_options, abstract=False,
                                                **c_args).as_text()
   assert closed_text != shapes_only
+  # warm-started replans (eval.replan_t_start): their own program, lowered alike
+  warm = reproduce.load_config("quick", TINY + ["--config.eval.closed_replan_every=5",
+                                                "--config.eval.replan_t_start=0.5"])
+  w_options, w_args = reproduce.closed_loop_setup(warm)
+  assert w_options.execution.replan_t_start == 0.5
+  warm_text = policies.lower_workdir(workdir, w_options, abstract=True, **w_args).as_text()
+  assert warm_text == policies.lower_workdir(workdir, w_options, abstract=False,
+                                             **w_args).as_text()
+  assert warm_text != policies.lower_workdir(workdir, c_options, abstract=True, **w_args).as_text()
 
 
 @pytest.mark.slow
