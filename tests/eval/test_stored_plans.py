@@ -30,21 +30,27 @@ def _encode(goals):
   return {"text": text, "tsr_text": text}
 
 
+def _stand_in(idm_run, env, **execution):
+  """(the stand-in agent, its params): the untrained IDM run's model and executor (with
+  `execution`'s fields replaced) and a planner whose plans are half x0, half its own noise."""
+  idm = load_trained(idm_run, frame_shape=(env.config.height, env.config.width, 3))
+  cfg = dataclasses.replace(agent_lib.idm_execution(idm, ExecutionConfig()), **execution)
+  planner = PlannerModels(
+      coarse_apply=lambda p, z, logsnr, cond: 0.5 * cond["first_frame"][:, None] + 0.5 * jnp.tanh(z),
+      tsr_apply=None, schedule=diffusion.cosine_schedule(), coarse_frames=20, fine_frames=20,
+      frame_stride=cfg.frame_stride, prediction="x0")
+  agent = rollout.UniPiAgent(
+      planner=planner, idm_apply=rollout.idm_pair_apply(idm.model, cfg.action_space),
+      coarse=SampleConfig(0.0, "ddim", 2), tsr=SampleConfig(0.0, "ddim", 2), execution=cfg)
+  return agent, {"coarse": {}, "tsr": None, "idm": idm.params}
+
+
 @pytest.fixture(scope="module")
 def stored(workdir, idm_run, env, tmp_path_factory):
   """An open-loop evaluation of the stand-in agent with save_plans: (its folder, its episode
   function, the episodes' goals)."""
-  idm = load_trained(idm_run, frame_shape=(env.config.height, env.config.width, 3))
-  execution = agent_lib.idm_execution(idm, ExecutionConfig())
-  planner = PlannerModels(
-      coarse_apply=lambda p, z, logsnr, cond: 0.5 * cond["first_frame"][:, None] + 0.5 * jnp.tanh(z),
-      tsr_apply=None, schedule=diffusion.cosine_schedule(), coarse_frames=20, fine_frames=20,
-      frame_stride=execution.frame_stride, prediction="x0")
-  agent = rollout.UniPiAgent(
-      planner=planner, idm_apply=rollout.idm_pair_apply(idm.model, execution.action_space),
-      coarse=SampleConfig(0.0, "ddim", 2), tsr=SampleConfig(0.0, "ddim", 2), execution=execution)
-  fn = policies.unipi_episode_fn(env, agent, {"coarse": {}, "tsr": None, "idm": idm.params}, 20,
-                                 float_plans=True)
+  agent, params = _stand_in(idm_run, env)
+  fn = policies.unipi_episode_fn(env, agent, params, 20, float_plans=True)
   out = str(tmp_path_factory.mktemp("stored"))
   harness.evaluate(fn, env, out, episodes=EPISODES, batch_size=BATCH, seed=SEED, encode=_encode,
                    splits=("seen",), max_videos=1, bootstrap=0, save_plans=True)
@@ -104,24 +110,14 @@ def test_other_scenes_and_closed_loop_are_refused(stored, workdir, env, tmp_path
     stored_plans.load(str(tmp_path))
 
 
-def test_warm_started_replans_run_through_the_harness_episode(stored, workdir, idm_run, env):
+def test_warm_started_replans_run_through_the_harness_episode(stored, idm_run, env):
   """The closed loop with replan_t_start 0.5 (rollout.warm_replan: the planner's SDEdit of the
   previous plan's remainder) on the stand-in agent: the first plan is the fresh closed loop's,
   the replan differs from a fresh one, and the GIF frames are the executed parts joined."""
   goals = stored[2]
-  idm = load_trained(idm_run, frame_shape=(env.config.height, env.config.width, 3))
-  execution = agent_lib.idm_execution(idm, ExecutionConfig())
-  planner = PlannerModels(
-      coarse_apply=lambda p, z, logsnr, cond: 0.5 * cond["first_frame"][:, None] + 0.5 * jnp.tanh(z),
-      tsr_apply=None, schedule=diffusion.cosine_schedule(), coarse_frames=20, fine_frames=20,
-      frame_stride=execution.frame_stride, prediction="x0")
-  params = {"coarse": {}, "tsr": None, "idm": idm.params}
   outs = {}
   for t_start in (1.0, 0.5):
-    closed = dataclasses.replace(execution, replan_every=10, replan_t_start=t_start)
-    agent = rollout.UniPiAgent(
-        planner=planner, idm_apply=rollout.idm_pair_apply(idm.model, execution.action_space),
-        coarse=SampleConfig(0.0, "ddim", 2), tsr=SampleConfig(0.0, "ddim", 2), execution=closed)
+    agent, params = _stand_in(idm_run, env, replan_every=10, replan_t_start=t_start)
     f = policies.unipi_episode_fn(env, agent, params, 20)
     outs[t_start] = rollout.run_batches(f, goals[:BATCH], BATCH, SEED, _encode)
   fresh, warm = outs[1.0], outs[0.5]
