@@ -125,7 +125,8 @@ def test_the_gif_shows_the_plan_in_force(env, tmp_path, num_plans):
   from unipi_jax.eval import harness
   n, h, w = 4, 2, 2
   # distinct rollout frames (a GIF writer may merge identical consecutive frames)
-  frames = (np.arange(n + 1, dtype=np.uint8) * 10)[:, None, None, None] * np.ones((h, w, 3), np.uint8)
+  frames = ((np.arange(n + 1, dtype=np.uint8) * 10)[:, None, None, None]
+            * np.ones((h, w, 3), np.uint8))
 
   def fake(goal, keys):
     b = goal.shape[0]

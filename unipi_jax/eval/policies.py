@@ -78,9 +78,8 @@ def options_from_config(e) -> Options:
   if e.replan_every > 0:
     execution = dataclasses.replace(execution, replan_every=int(e.replan_every))
   # configs saved before the key existed replan from pure noise
-  t_start = e.get("replan_t_start", ExecutionConfig.replan_t_start)
-  if t_start != ExecutionConfig.replan_t_start:
-    execution = dataclasses.replace(execution, replan_t_start=t_start).validate()
+  execution = dataclasses.replace(execution, replan_t_start=e.get(
+      "replan_t_start", ExecutionConfig.replan_t_start)).validate()
   return Options(coarse_sampling=SampleConfig(e.guidance_weight, e.sampler, e.num_steps),
                  tsr_sampling=SampleConfig(e.tsr_guidance_weight, e.sampler, e.tsr_num_steps),
                  execution=execution, num_actions=int(e.num_actions) or None,

@@ -182,7 +182,8 @@ def unipi_episodes(env, agent: UniPiAgent, params: dict, goal: jax.Array, keys: 
       coarse=agent.coarse, tsr=agent.tsr, tsr_text=tsr_text)
   fns = policy_lib.EpisodeFns(
       step=jax.vmap(env.step), observe=_observe(env), arm_joints=jax.vmap(env.arm_qpos),
-      plan=plan, actions=lambda x0, v: policy_lib.infer_actions(agent.idm_apply, params["idm"], x0, v),
+      plan=plan,
+      actions=lambda x0, v: policy_lib.infer_actions(agent.idm_apply, params["idm"], x0, v),
       replan=warm_replan(agent, params, text, tsr_text))
   final, out = policy_lib.run_policy(fns, states, r_plan, num_actions=num_actions,
                                      cfg=agent.execution)
@@ -203,7 +204,8 @@ def warm_replan(agent: UniPiAgent, params: dict, text: dict, tsr_text: dict) -> 
   part = lambda cfg: dataclasses.replace(cfg, num_steps=max(1, round(int(cfg.num_steps) * t)))
   return lambda x0, video, r: planner_lib.denoise_plan(
       params["coarse"], params.get("tsr"), x0, text, video, r, models=agent.planner,
-      t_start=t, coarse=part(agent.coarse), tsr=part(agent.tsr) if agent.tsr else None, tsr_text=tsr_text)
+      t_start=t, coarse=part(agent.coarse), tsr=part(agent.tsr) if agent.tsr else None,
+      tsr_text=tsr_text)
 
 
 def oracle_episodes(env, goal: jax.Array, keys: jax.Array, *, num_steps: int, frame_stride: int,
