@@ -20,9 +20,9 @@ the training runs. Writes DIR/eval_<policy>/{results.json, report.md, *.gif}
 and prints the results table; with --tasks / --suite, DIR/eval_<policy>/<task>/ per task
 and DIR/eval_<policy>/{results.json, report.md} with the per-task table. With --pretrained, DIR is an exported folder
 (default pretrained/paint_place, see experiments/export_pretrained.py), the
-episodes and sampling settings default to those recorded with the weights (on a
-CPU, with the fewer sampling steps of their CPU profile, PROVENANCE.json "eval_cpu"),
-and the output goes to runs/pretrained_eval.
+episodes and sampling settings default to those recorded with the weights
+(PROVENANCE.json "eval"; on a CPU, the steps of a CPU profile "eval_cpu" where the
+folder has one), and the output goes to runs/pretrained_eval.
 """
 import argparse
 import json
