@@ -130,7 +130,7 @@ def gpu_config():
   that change 5x (the arm and the moved block are a few percent of a frame).
   The TSR (600 updates) and the IDM (6000, its convolutions in bfloat16) stop
   early; the planner, the weakest link, trains until the budget stops it.
-  Sampling: 16 DDIM steps with guidance 1 (coarse), 8 without guidance
+  Sampling: 8 DDIM steps with guidance 1 (coarse), 4 without guidance
   (temporal SR, conditioned on the coarse plan), 200 fresh scenes per cell,
   open loop.
   """
@@ -162,7 +162,10 @@ def gpu_config():
   # computed in bfloat16 (params, norms and MLP stay float32); float32 off a GPU
   c.idm.model.overrides.dtype = "bfloat16"
   c.time_budget_s, c.evaluate_paused, c.eval_reserve_s = 560.0, True, 100.0
-  c.eval.episodes, c.eval.batch, c.eval.num_steps, c.eval.tsr_num_steps = 400, 100, 16, 8
+  # 8 coarse and 4 TSR sampling steps: on the shipped planner they beat 16 and 8 (400 H100
+  # scenes per split, sign test p = 0.009; BUILD.md section 5, "The shipped agent at 400
+  # scenes per split"), so every gpu main job and table row samples so
+  c.eval.episodes, c.eval.batch, c.eval.num_steps, c.eval.tsr_num_steps = 400, 100, 8, 4
   c.eval.tsr_guidance_weight, c.eval.videos = 0.0, 4
   return c
 
