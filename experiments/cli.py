@@ -10,6 +10,7 @@ overrides, the one way every command reads a config (experiments/train.py and
 experiments/reproduce.py).
 """
 import importlib.util
+import os
 import sys
 
 from absl import flags
@@ -34,6 +35,20 @@ def run_main(main, prog=None):
     text = "; ".join(line.strip() for line in str(e).splitlines() if line.strip())
     print(f"{prog}: error: {text} (--debug: the traceback)", file=sys.stderr, flush=True)
     sys.exit(2)
+
+
+def use_compile_cache(workdir, min_compile_s=2.0):
+  """Keeps XLA's compilations in WORKDIR/.jax_cache (JAX's persistent compilation cache,
+  programs that took at least `min_compile_s` to compile), unless JAX_COMPILATION_CACHE_DIR
+  names another; returns the cache folder. The stage processes a command starts inherit it,
+  and a rerun or a resumed command loads its programs instead of compiling them."""
+  import jax
+  cache = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+  if not cache:
+    cache = os.path.join(os.path.abspath(workdir), ".jax_cache")
+    jax.config.update("jax_compilation_cache_dir", cache)
+  jax.config.update("jax_persistent_cache_min_compile_time_secs", min_compile_s)
+  return cache
 
 
 # ---- ml_collections config files with `--config.KEY=VALUE` overrides -------------

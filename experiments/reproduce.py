@@ -205,10 +205,17 @@ COMPILE_MEMORY_FRACTION = 0.25
 COMPILE_WAIT_S = 600.0
 
 
+def persistent_cache():
+  """Whether compilations persist (JAX's `jax_compilation_cache_dir`): without a cache, a
+  program compiled ahead in another process is compiled again where it runs."""
+  return bool(jax.config.jax_compilation_cache_dir)
+
+
 def compile_order(c):
   """The models whose training programs the `train_compile` process compiles, in order (none
-  unless `parallel_train` and `train_precompile`, single-task jobs)."""
-  if not (c.parallel_train and c.train_precompile) or multitask(c):
+  unless `parallel_train` and `train_precompile`, single-task jobs, and a persistent cache
+  to hand them over in)."""
+  if not (c.parallel_train and c.train_precompile) or multitask(c) or not persistent_cache():
     return []
   return [k for k in COMPILE_ORDER if k in train_stages(c)]
 
@@ -472,8 +479,8 @@ def start_stage_process(c, workdir, name, overrides, kind, fraction=None, deadli
   """Starts `--stage KIND` in a child process logging to DIR/KIND.log; returns (Popen, log).
 
   The child allocates accelerator memory on demand, capped at `fraction` of it when given
-  (XLA_PYTHON_CLIENT_MEM_FRACTION), uses this process's persistent compilation cache, and
-  (the data stage) gets `data.xla_flags` appended to XLA_FLAGS.
+  (XLA_PYTHON_CLIENT_MEM_FRACTION), uses this process's persistent compilation cache (none
+  when this process has none), and (the data stage) gets `data.xla_flags` appended to XLA_FLAGS.
   """
   env = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false")
   cache = jax.config.jax_compilation_cache_dir
@@ -485,7 +492,8 @@ def start_stage_process(c, workdir, name, overrides, kind, fraction=None, deadli
     env["XLA_FLAGS"] = " ".join(f for f in (env.get("XLA_FLAGS", ""), c.data.xla_flags) if f)
   cmd = [sys.executable, "-m", "experiments.reproduce", "--workdir", workdir, "--config", name,
          *(["--deadline", repr(deadline)] if deadline else []),
-         *(["--overwrite"] if overwrite else []), "--stage", kind, *overrides]
+         *(["--overwrite"] if overwrite else []), *([] if cache else ["--no_compile_cache"]),
+         "--stage", kind, *overrides]
   log = open(os.path.join(workdir, f"{kind}.log"), "w")
   return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
                           preexec_fn=die_with_parent), log
@@ -852,7 +860,8 @@ def _run_stages(c, workdir, name, overrides, plan, stages, seconds, t_all, deadl
     elif stage == "train":
       # the evaluation compiles beside the training when eval.precompile is on (in the
       # train_compile process when it runs, after the training programs)
-      extra = ("eval_compile",) if c.eval.precompile and not compiler else ()
+      extra = (("eval_compile",) if c.eval.precompile and persistent_cache() and not compiler
+               else ())
       total = 0.9 - (COMPILE_MEMORY_FRACTION if compiler else 0.0)
       stages.update(run_stage_processes(workdir, name, overrides, trained + extra,
                                         optional=extra, deadline=deadline, overwrite=overwrite,
@@ -915,10 +924,8 @@ def parse_args(argv):
 
 def main(argv=None):
   a, overrides = parse_args(sys.argv[1:] if argv is None else argv)
-  if not a.no_compile_cache and not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
-    jax.config.update("jax_compilation_cache_dir", os.path.join(os.path.abspath(a.workdir),
-                                                                ".jax_cache"))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
+  if not a.no_compile_cache:
+    cli.use_compile_cache(a.workdir)
   if a.stage:
     c = load_config(a.config, overrides)
     check_config(c)

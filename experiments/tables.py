@@ -370,10 +370,15 @@ def main(argv=None):
   p.add_argument("--data", default=None, help="the baselines' dataset (default: WORKDIR/data)")
   p.add_argument("--time_budget", type=float, default=0.0, metavar="SECONDS",
                  help="per row: stop training in time to evaluate; rerun to continue")
+  p.add_argument("--no_compile_cache", action="store_true",
+                 help="do not keep XLA compilations in WORKDIR/.jax_cache (shared by the rows: "
+                      "programs two rows have in common compile once)")
   a, rest = p.parse_known_args(sys.argv[1:] if argv is None else argv)
   bad = [r for r in rest if not r.startswith("--config.")]
   if bad:
     p.error(f"unrecognized arguments: {' '.join(bad)}")
+  if not a.no_compile_cache:
+    cli.use_compile_cache(a.workdir)
   return run(a.workdir, a.table, a.config, a.rows, a.unipi, a.data, a.time_budget, rest)
 
 

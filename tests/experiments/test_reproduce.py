@@ -209,6 +209,33 @@ def test_data_process_gets_its_xla_flags(tmp_path, monkeypatch):
   assert not os.path.exists(tmp_path / "w")
 
 
+def test_stage_processes_share_the_cache_or_none(tmp_path, monkeypatch):
+  """Each stage process uses this process's compilation cache, and none when it has none
+  (--no_compile_cache): a program compiled ahead is handed over only through a cache."""
+  import subprocess
+
+  import jax
+  started = {}
+
+  class FakeProcess:
+    def __init__(self, cmd, stdout, stderr, env, preexec_fn=None):
+      started[len(started)] = (cmd, env.get("JAX_COMPILATION_CACHE_DIR"))
+
+  monkeypatch.setattr(subprocess, "Popen", FakeProcess)
+  monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+  c = reproduce.load_config("gpu")
+  cache = jax.config.jax_compilation_cache_dir
+  reproduce.start_stage_process(c, str(tmp_path), "gpu", [], "planner")[1].close()
+  try:
+    jax.config.update("jax_compilation_cache_dir", None)
+    reproduce.start_stage_process(c, str(tmp_path), "gpu", [], "planner")[1].close()
+  finally:
+    jax.config.update("jax_compilation_cache_dir", cache)
+  (cmd0, env0), (cmd1, env1) = started[0], started[1]
+  assert env0 == os.path.abspath(cache) and "--no_compile_cache" not in cmd0
+  assert env1 is None and "--no_compile_cache" in cmd1
+
+
 def test_memory_fractions_split_by_need():
   # planner 4 + tsr 2.5 + idm 1 + eval_compile 2.5 = 10 shares of 0.9
   f = reproduce.memory_fractions(["planner", "tsr", "idm", "eval_compile"])

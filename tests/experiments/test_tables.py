@@ -125,3 +125,27 @@ def test_unipi_row_takes_a_continuation_on_the_same_scenes(tmp_path, monkeypatch
   write("gpu_more", seed=7)
   with pytest.raises(ValueError, match="eval.seed=7; the rows of config 'gpu' use 100"):
     tables.run_main_job_row(str(tmp_path), 1, "unipi", "gpu", unipi=str(unipi))
+
+
+def test_the_rows_share_one_compilation_cache(tmp_path, monkeypatch):
+  """`experiments.tables` keeps compilations in WORKDIR/.jax_cache, as the main job does in its
+  workdir: the train_compile process hands a row's programs to its trainers there, and programs
+  two rows share (the IDM's, the evaluation's) compile once; --no_compile_cache leaves it off."""
+  import jax
+  seen = []
+  monkeypatch.setattr(tables, "run", lambda *a, **k: seen.append(jax.config.jax_compilation_cache_dir))
+  monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+  cache = jax.config.jax_compilation_cache_dir
+  min_s = jax.config.jax_persistent_cache_min_compile_time_secs
+  try:
+    jax.config.update("jax_compilation_cache_dir", None)
+    tables.main(["--table", "3", "--workdir", str(tmp_path), "--no_compile_cache"])
+    tables.main(["--table", "3", "--workdir", str(tmp_path)])
+    assert seen == [None, os.path.join(str(tmp_path), ".jax_cache")]
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", "/somewhere/else")   # named: kept
+    jax.config.update("jax_compilation_cache_dir", "/somewhere/else")
+    tables.main(["--table", "3", "--workdir", str(tmp_path)])
+    assert seen[-1] == "/somewhere/else"
+  finally:
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", min_s)

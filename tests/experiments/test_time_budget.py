@@ -89,3 +89,55 @@ def test_the_gpu_config_is_the_ten_minute_run():
   for name in ("gpu_long", "cliport_gpu"):   # these resume command after command
     assert not reproduce.load_config(name).evaluate_paused
   assert reproduce.load_config("gpu_more").idm.model.overrides.dtype is None
+
+
+def test_programs_compile_ahead_only_into_a_persistent_cache(tmp_path, monkeypatch):
+  """The train_compile and eval_compile processes hand their programs to the trainers and the
+  evaluation through the persistent cache: without one they would only compile everything
+  twice, so then they do not start (the table rows ran so before their command set a cache)."""
+  import jax
+  started, ran = [], []
+
+  class Proc:
+    def wait(self, timeout=None):
+      return 0
+
+  class Log:
+    def close(self):
+      pass
+
+  def start(c, workdir, name, overrides, kind, fraction=None, deadline=None, overwrite=False):
+    started.append(kind)
+    return Proc(), Log()
+
+  def run_procs(workdir, name, overrides, kinds, optional=(), deadline=None, overwrite=False,
+                memory_total=0.9):
+    ran.append(tuple(kinds))
+    return {k: {"dir": workdir, "steps": 1, "num_steps": 1, "complete": True, "episodes": 1,
+                "oracle_success_rate": 1.0} for k in kinds}
+
+  def stage_eval(c, workdir):
+    raise RuntimeError("stop here: the evaluation was reached")
+
+  monkeypatch.setattr(reproduce, "start_stage_process", start)
+  monkeypatch.setattr(reproduce, "run_stage_processes", run_procs)
+  monkeypatch.setattr(reproduce, "stop_processes", lambda procs: None)
+  monkeypatch.setattr(reproduce, "stage_eval", stage_eval)
+  sets = ["--config.parallel_train=True", "--config.train_precompile=True",
+          "--config.eval.precompile=True"]
+  assert jax.config.jax_compilation_cache_dir   # tests/conftest.py sets one
+  with pytest.raises(RuntimeError, match="evaluation was reached"):
+    reproduce.run(str(tmp_path / "cached"), "quick", sets)
+  assert started == ["train_compile"]
+  assert ran == [("data",), ("planner", "tsr", "idm")]   # eval_compile runs in train_compile
+  cache = jax.config.jax_compilation_cache_dir
+  started.clear(), ran.clear()
+  try:
+    jax.config.update("jax_compilation_cache_dir", None)
+    assert reproduce.compile_order(reproduce.load_config("gpu")) == []
+    with pytest.raises(RuntimeError, match="evaluation was reached"):
+      reproduce.run(str(tmp_path / "uncached"), "quick", sets)
+  finally:
+    jax.config.update("jax_compilation_cache_dir", cache)
+  assert started == [] and ran == [("data",), ("planner", "tsr", "idm")]
+  assert reproduce.compile_order(reproduce.load_config("gpu")) == ["planner", "idm", "tsr"]
