@@ -37,18 +37,24 @@ def run_main(main, prog=None):
     sys.exit(2)
 
 
-def use_compile_cache(workdir, min_compile_s=2.0):
-  """Keeps XLA's compilations in WORKDIR/.jax_cache (JAX's persistent compilation cache,
-  programs that took at least `min_compile_s` to compile), unless JAX_COMPILATION_CACHE_DIR
-  names another; returns the cache folder. The stage processes a command starts inherit it,
-  and a rerun or a resumed command loads its programs instead of compiling them."""
+def use_compile_cache(cache_dir, min_compile_s=2.0):
+  """Keeps XLA's compilations in `cache_dir` (JAX's persistent compilation cache, programs
+  that took at least `min_compile_s` to compile), unless one is configured already (e.g. by
+  JAX_COMPILATION_CACHE_DIR); returns the cache folder. The stage processes a command starts
+  inherit it, and a rerun or a resumed command loads its programs instead of compiling them."""
   import jax
-  cache = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+  cache = jax.config.jax_compilation_cache_dir
   if not cache:
-    cache = os.path.join(os.path.abspath(workdir), ".jax_cache")
+    cache = os.path.abspath(cache_dir)
     jax.config.update("jax_compilation_cache_dir", cache)
-  jax.config.update("jax_persistent_cache_min_compile_time_secs", min_compile_s)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", min_compile_s)
   return cache
+
+
+def user_cache_dir(*parts):
+  """$XDG_CACHE_HOME/unipi_jax/PARTS (default ~/.cache/unipi_jax/PARTS)."""
+  root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+  return os.path.join(root, "unipi_jax", *parts)
 
 
 # ---- ml_collections config files with `--config.KEY=VALUE` overrides -------------

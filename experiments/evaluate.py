@@ -31,6 +31,7 @@ import sys
 
 import jax
 
+from experiments import cli
 from experiments.cli import run_main
 from experiments.configs.common import eval_config
 from unipi_jax.envs import suites
@@ -88,6 +89,10 @@ def parse_args(argv):
     p.add_argument(f"--{k}_dir", default=None, help=f"override DIR/{k}")
   p.add_argument("--plans_dir", default=None,
                  help="with --policy plans: an evaluation's --out that stored its plans")
+  p.add_argument("--no_compile_cache", action="store_true",
+                 help="do not keep XLA compilations (default: in DIR/.jax_cache with --workdir, "
+                      "where the main job compiled its evaluation; with --pretrained in "
+                      "~/.cache/unipi_jax/jax_cache, so that a second evaluation loads them)")
   return p.parse_args(argv)
 
 
@@ -182,9 +187,20 @@ def eval_section(a):
   return e
 
 
+def compile_cache_dir(a):
+  """Where the evaluation keeps its compilations: a main-job workdir's own cache (its
+  eval_compile stage filled it), or the user's cache for shipped weights (their folder is
+  the repository's)."""
+  if a.pretrained is not None:
+    return cli.user_cache_dir("jax_cache")
+  return os.path.join(a.workdir, ".jax_cache")
+
+
 def main(argv=None):
   a = apply_defaults(parse_args(sys.argv[1:] if argv is None else argv))
   splits = check_args(a)
+  if not a.no_compile_cache:
+    cli.use_compile_cache(compile_cache_dir(a))
   e = eval_section(a)
   dirs = {k: getattr(a, f"{k}_dir") for k in DIRS + (policies.PLANS,) if getattr(a, f"{k}_dir")}
   if a.tasks and a.suite:

@@ -212,3 +212,29 @@ def test_stop_processes_terminates_what_still_runs():
   q.wait()
   reproduce.stop_processes([p, q], grace_s=5)
   assert p.returncode == -15 and q.returncode == 0
+
+
+def test_evaluate_keeps_its_compilations(tmp_path, monkeypatch):
+  """A main-job workdir's evaluation uses the workdir's cache (where the main job compiled its
+  evaluation), shipped weights the user's cache (their folder is the repository's), unless a
+  cache is configured already or --no_compile_cache."""
+  import jax
+
+  from experiments import cli, evaluate
+  monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+  a = evaluate.parse_args(["--workdir", str(tmp_path / "w"), "--episodes", "2"])
+  assert evaluate.compile_cache_dir(a) == os.path.join(str(tmp_path / "w"), ".jax_cache")
+  a = evaluate.parse_args(["--pretrained"])
+  assert evaluate.compile_cache_dir(a) == str(tmp_path / "xdg" / "unipi_jax" / "jax_cache")
+  assert not evaluate.parse_args(["--pretrained"]).no_compile_cache
+  assert evaluate.parse_args(["--pretrained", "--no_compile_cache"]).no_compile_cache
+  cache = jax.config.jax_compilation_cache_dir
+  min_s = jax.config.jax_persistent_cache_min_compile_time_secs
+  assert cli.use_compile_cache(str(tmp_path / "c")) == cache      # tests/conftest.py's stays
+  try:
+    jax.config.update("jax_compilation_cache_dir", None)
+    assert cli.use_compile_cache(str(tmp_path / "c")) == str(tmp_path / "c")
+    assert jax.config.jax_compilation_cache_dir == str(tmp_path / "c")
+  finally:
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", min_s)
