@@ -37,6 +37,10 @@ def run_main(main, prog=None):
     sys.exit(2)
 
 
+# a workdir's own compilation cache (the main job's, a table's, an evaluation's of that workdir)
+WORKDIR_CACHE = ".jax_cache"
+
+
 def use_compile_cache(cache_dir, min_compile_s=2.0):
   """Keeps XLA's compilations in `cache_dir` (JAX's persistent compilation cache, programs
   that took at least `min_compile_s` to compile), unless one is configured already (e.g. by

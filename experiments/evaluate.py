@@ -193,7 +193,7 @@ def compile_cache_dir(a):
   the repository's)."""
   if a.pretrained is not None:
     return cli.user_cache_dir("jax_cache")
-  return os.path.join(a.workdir, ".jax_cache")
+  return os.path.join(a.workdir, cli.WORKDIR_CACHE)
 
 
 def main(argv=None):

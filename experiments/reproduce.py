@@ -925,7 +925,7 @@ def parse_args(argv):
 def main(argv=None):
   a, overrides = parse_args(sys.argv[1:] if argv is None else argv)
   if not a.no_compile_cache:
-    cli.use_compile_cache(os.path.join(a.workdir, ".jax_cache"))
+    cli.use_compile_cache(os.path.join(a.workdir, cli.WORKDIR_CACHE))
   if a.stage:
     c = load_config(a.config, overrides)
     check_config(c)

@@ -378,7 +378,7 @@ def main(argv=None):
   if bad:
     p.error(f"unrecognized arguments: {' '.join(bad)}")
   if not a.no_compile_cache:
-    cli.use_compile_cache(os.path.join(a.workdir, ".jax_cache"))
+    cli.use_compile_cache(os.path.join(a.workdir, cli.WORKDIR_CACHE))
   return run(a.workdir, a.table, a.config, a.rows, a.unipi, a.data, a.time_budget, rest)
 
 

@@ -93,8 +93,8 @@ def test_the_gpu_config_is_the_ten_minute_run():
 
 def test_programs_compile_ahead_only_into_a_persistent_cache(tmp_path, monkeypatch):
   """The train_compile and eval_compile processes hand their programs to the trainers and the
-  evaluation through the persistent cache: without one they would only compile everything
-  twice, so then they do not start (the table rows ran so before their command set a cache)."""
+  evaluation through the persistent cache: without one every program would compile twice, so
+  then they do not start."""
   import jax
   started, ran = [], []
 
