@@ -10,7 +10,8 @@ trains and evaluates into a workdir of its own (WORKDIR/table<N>/<row>/),
 resumably: rerunning the command continues the rows that are not finished and
 re-uses the finished ones (a row is finished when its results.json was written by
 the same settings). `--rows` picks rows; `--time_budget S` gives each row S
-seconds (training stops at a checkpoint in time to evaluate; rerun to continue).
+seconds (training stops at a checkpoint in time to evaluate; rerun to continue);
+`--parallel` trains the baseline rows at once, a process each, on the one accelerator.
 
 Table 1, the baselines (experiments/configs/baselines.py, `eval.baselines`):
 trained on the demos of WORKDIR/data (the main job's data stage with the same
@@ -35,8 +36,12 @@ WORKDIR/table<N>.png (one group of bars per row, one bar per cell).
 import argparse
 import json
 import os
+import signal
+import subprocess
 import sys
 import time
+
+import jax
 
 from experiments import cli, reproduce
 from unipi_jax import atomic
@@ -156,12 +161,18 @@ def _evaluate_row(row_dir, main, policy, data_dir=None, out_name=None):
   return results, {"table": results["table"]}
 
 
-def run_baseline_row(workdir, name, config_name, main, data_dir, time_budget=0.0, table=1):
-  """Trains and evaluates baseline `name` in WORKDIR/table<table>/<name>; returns its row dict."""
+def _baseline_row(workdir, name, config_name, main, data_dir, table):
+  """(row dir, training config, settings) of baseline row `name`."""
   row_dir = os.path.join(workdir, f"table{table}", name)
   config = baseline_config(name, main, data_dir)
   settings = _row_settings(table, name, config_name, main,
                            {"train": json.loads(config.to_json())})
+  return row_dir, config, settings
+
+
+def run_baseline_row(workdir, name, config_name, main, data_dir, time_budget=0.0, table=1):
+  """Trains and evaluates baseline `name` in WORKDIR/table<table>/<name>; returns its row dict."""
+  row_dir, config, settings = _baseline_row(workdir, name, config_name, main, data_dir, table)
   _check_row_dir(row_dir, settings)
   done = _finished(row_dir, settings)
   if done:
@@ -314,11 +325,68 @@ def write_table(workdir, table, rows, tasks=()):
   return os.path.join(workdir, f"table{table}.md")
 
 
+def run_baseline_rows_at_once(workdir, table, names, config_name, main, data_dir,
+                              time_budget=0.0, overrides=(), memory_total=0.9):
+  """Baseline rows `names` trained and evaluated at once, each in a child process
+  (`python -m experiments.tables --rows NAME`, logging to WORKDIR/table<N>/NAME.log) on the
+  one accelerator: one row compiles while another trains, and the small transformers leave
+  most of the card to the others. Each child allocates memory on demand, capped at an
+  equal share of `memory_total` (unless XLA_PYTHON_CLIENT_MEM_FRACTION is set), and uses
+  this process's persistent compilation cache (none when this process has none). Finished
+  rows start no process. Returns {name: row dict, or None for a row the budget paused};
+  RuntimeError naming the logs of the rows whose process failed (after all have ended)."""
+  todo = []
+  for name in names:
+    row_dir, _, settings = _baseline_row(workdir, name, config_name, main, data_dir, table)
+    _check_row_dir(row_dir, settings)
+    if not _finished(row_dir, settings):
+      todo.append(name)
+  env = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false")
+  if len(todo) > 1 and "XLA_PYTHON_CLIENT_MEM_FRACTION" not in os.environ:
+    env["XLA_PYTHON_CLIENT_MEM_FRACTION"] = f"{memory_total / len(todo):.3f}"
+  cache = jax.config.jax_compilation_cache_dir
+  if cache:
+    env["JAX_COMPILATION_CACHE_DIR"] = os.path.abspath(cache)
+  procs, failed = {}, []
+  previous = reproduce._terminate_on_sigterm()
+  try:
+    for name in todo:
+      os.makedirs(os.path.join(workdir, f"table{table}"), exist_ok=True)
+      log = open(os.path.join(workdir, f"table{table}", f"{name}.log"), "w")
+      cmd = [sys.executable, "-m", "experiments.tables", "--table", str(table), "--workdir",
+             workdir, "--config", config_name, "--rows", name, "--data", data_dir,
+             "--time_budget", repr(float(time_budget)),
+             *([] if cache else ["--no_compile_cache"]), *overrides]
+      procs[name] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
+                                      preexec_fn=reproduce.die_with_parent), log)
+      print(f"[tables] table {table}, row {name}: process {procs[name][0].pid}, log {log.name}",
+            flush=True)
+    for name, (proc, log) in procs.items():
+      code = proc.wait()
+      log.close()
+      print(f"[tables] table {table}, row {name}: process exited with {code}", flush=True)
+      if code:
+        failed.append(log.name)
+  finally:
+    reproduce.stop_processes([p for p, _ in procs.values()])
+    if previous is not None:
+      signal.signal(signal.SIGTERM, previous)
+  if failed:
+    raise RuntimeError(f"table {table}: row process(es) failed; see {', '.join(failed)}")
+  out = {}
+  for name in names:
+    row_dir, _, settings = _baseline_row(workdir, name, config_name, main, data_dir, table)
+    out[name] = _finished(row_dir, settings)
+  return out
+
+
 def run(workdir, table, config_name="quick", rows="", unipi=None, data=None, time_budget=0.0,
-        overrides=()):
+        overrides=(), parallel=False):
   """Runs the missing rows of `table` into `workdir`; returns the table's markdown path.
 
-  `overrides` (`--config.KEY=VALUE` of the main-job config) apply to every row."""
+  `overrides` (`--config.KEY=VALUE` of the main-job config) apply to every row. With
+  `parallel`, the baseline rows train at once in processes of their own
+  (`run_baseline_rows_at_once`), then the main-job rows run one after another."""
   if table not in TABLES:
     raise ValueError(f"--table {table}; expected one of {sorted(TABLES)}")
   if time_budget < 0:
@@ -345,7 +413,13 @@ def run(workdir, table, config_name="quick", rows="", unipi=None, data=None, tim
   if table in (1, 2) and not data and any(n != "unipi" for n in picked):
     reproduce.stage_data(main, workdir)   # resumes / finds the dataset complete
   out = {}
+  at_once = [n for n in picked if table in (1, 2) and n != "unipi"] if parallel else []
+  if at_once:
+    out.update(run_baseline_rows_at_once(workdir, table, at_once, config_name, main, data_dir,
+                                         time_budget, overrides))
   for name in picked:
+    if name in out:
+      continue
     print(f"[tables] table {table}, row {name} ...", flush=True)
     if table in (1, 2) and name != "unipi":
       out[name] = run_baseline_row(workdir, name, config_name, main, data_dir, time_budget,
@@ -353,7 +427,7 @@ def run(workdir, table, config_name="quick", rows="", unipi=None, data=None, tim
     else:
       out[name] = run_main_job_row(workdir, table, name, config_name, time_budget, unipi,
                                    overrides)
-  path = write_table(workdir, table, out, tasks)
+  path = write_table(workdir, table, {name: out[name] for name in picked}, tasks)
   with open(path) as f:
     print(f.read())
   return path
@@ -370,6 +444,9 @@ def main(argv=None):
   p.add_argument("--data", default=None, help="the baselines' dataset (default: WORKDIR/data)")
   p.add_argument("--time_budget", type=float, default=0.0, metavar="SECONDS",
                  help="per row: stop training in time to evaluate; rerun to continue")
+  p.add_argument("--parallel", action="store_true",
+                 help="train and evaluate the baseline rows at once, a process each, on the "
+                      "one accelerator (logs: WORKDIR/table<N>/<row>.log)")
   p.add_argument("--no_compile_cache", action="store_true",
                  help="do not keep XLA compilations in WORKDIR/.jax_cache (shared by the rows: "
                       "programs two rows have in common compile once)")
@@ -379,7 +456,8 @@ def main(argv=None):
     p.error(f"unrecognized arguments: {' '.join(bad)}")
   if not a.no_compile_cache:
     cli.use_compile_cache(os.path.join(a.workdir, cli.WORKDIR_CACHE))
-  return run(a.workdir, a.table, a.config, a.rows, a.unipi, a.data, a.time_budget, rest)
+  return run(a.workdir, a.table, a.config, a.rows, a.unipi, a.data, a.time_budget, rest,
+             parallel=a.parallel)
 
 
 if __name__ == "__main__":

@@ -78,6 +78,37 @@ def test_rows_resume_and_mismatched_rows_are_refused(workdir, capsys):
 
 
 @pytest.mark.slow
+def test_baseline_rows_train_at_once_as_they_train_one_by_one(workdir, tmp_path):
+  """--parallel: each baseline row in a process of its own, on the module's demos; the same
+  seeds give the same losses and the same table as the rows trained in this process."""
+  wd = str(tmp_path)
+  tables.run(wd, 1, "quick", rows="state_bc,image_tt", data=os.path.join(workdir, "data"),
+             overrides=TINY, parallel=True)
+  rows = json.load(open(os.path.join(wd, "table1.json")))
+  alone = json.load(open(os.path.join(workdir, "table1.json")))
+  assert list(rows) == ["state_bc", "image_tt"]
+  for name, row in rows.items():
+    assert row["updates"] == 30
+    assert _losses(os.path.join(wd, "table1", name, "policy")) == _losses(
+        os.path.join(workdir, "table1", name, "policy"))
+    assert row["table"] == alone[name]["table"]
+    assert "process exited" not in open(os.path.join(wd, "table1", f"{name}.log")).read()
+  again = tables.run(wd, 1, "quick", rows="state_bc,image_tt", data=os.path.join(workdir, "data"),
+                     overrides=TINY, parallel=True)   # finished: no process starts
+  assert json.load(open(os.path.join(wd, "table1.json"))) == rows and again.endswith("table1.md")
+
+
+def test_a_failed_row_process_names_its_log(tmp_path, monkeypatch):
+  real = tables.subprocess.Popen
+  monkeypatch.setattr(tables.subprocess, "Popen", lambda cmd, **kw: real(
+      [tables.sys.executable, "-c", "import sys; sys.exit(3)"], **kw))
+  monkeypatch.setattr(tables.reproduce, "stage_data", lambda *a: None)
+  with pytest.raises(RuntimeError, match=r"row process\(es\) failed; see .*table1/state_bc.log"):
+    tables.run(str(tmp_path), 1, "quick", rows="state_bc,unipi", parallel=True)
+  assert not os.path.exists(os.path.join(str(tmp_path), "table1.md"))
+
+
+@pytest.mark.slow
 def test_no_hierarchy_ablation_trains_no_tsr(tmp_path):
   wd = str(tmp_path)
   tables.run(wd, 3, "quick", rows="no_hierarchy", overrides=TINY + ["--config.planner.train.num_steps=2"])

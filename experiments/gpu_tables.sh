@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# Rows of Table 1, 2 or 3 on the GPU machine, one resumable command of at most BUDGET_S:
+#
+#   bash experiments/gpu_tables.sh TABLE BUDGET_S [WORKDIR] [-- TABLES ARGS]
+#   e.g. bash experiments/gpu_tables.sh 1 540 runs/tables -- --config gpu --unipi runs/gpu \
+#          --data runs/gpu/data --parallel
+#
+# Installs the carried wheels (.whl/, BUILD.md section 4), samples nvidia-smi every 5 s, runs
+# `python -m experiments.tables --table TABLE --workdir WORKDIR --time_budget BUDGET_S ARGS`
+# (each row stops training in time to evaluate; a rerun on the warm machine continues), then
+# packs into $OUT: tables.log, gpu.log and tables.tar.gz (the table's markdown, JSON and plot,
+# each row's log, row.json, metrics.jsonl, results and GIFs; no checkpoints).
+set -uo pipefail
+TABLE=${1:?table}; BUDGET=${2:?seconds}; WORKDIR=${3:-runs/tables}
+shift 2; [ $# -gt 0 ] && [ "$1" != "--" ] && shift
+[ "${1:-}" = "--" ] && shift
+OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" "$WORKDIR"
+. "$(dirname "$0")/gpu_wheels.sh"
+export PYTHONUNBUFFERED=1
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.log"
+nvidia-smi --query-gpu=timestamp,utilization.gpu,memory.used --format=csv,noheader -l 5 \
+  >> "$OUT/gpu.log" 2>&1 &
+SMI=$!
+python3 -m experiments.tables --table "$TABLE" --workdir "$WORKDIR" --time_budget "$BUDGET" "$@" \
+  2>&1 | tee "$OUT/tables.log"
+RC=${PIPESTATUS[0]}
+kill "$SMI" 2>/dev/null
+( cd "$WORKDIR" && find . -path ./.jax_cache -prune -o \( -name "table$TABLE*" -o -name '*.log' \
+    -o -name row.json -o -name metrics.jsonl -o -name results.json -o -name report.md \
+    -o -name report.json -o -name '*.gif' \) -print \
+    | grep -v '^./.jax_cache$' | grep -v '/policy/.*\.gif$' \
+    | tar czf "$OUT/tables.tar.gz" --ignore-failed-read -T - 2>/dev/null )
+ls -la "$OUT"
+exit "$RC"
