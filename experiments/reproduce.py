@@ -462,15 +462,16 @@ def _wait_stages(workdir, running, failed, optional):
 MEMORY_SHARES = {"data": 1.0, "planner": 4.0, "tsr": 2.5, "idm": 1.0, "eval_compile": 2.5}
 
 
-def memory_fractions(kinds, total=0.9):
-  """{kind: share of the accelerator's memory} for stage processes running at once.
+def memory_fractions(kinds, total=0.9, shares=None):
+  """{kind: share of the accelerator's memory} for processes running at once.
 
-  `total` is split in proportion to MEMORY_SHARES (an unlisted kind counts 1);
-  one process alone gets no cap ({}).
+  `total` is split in proportion to `shares` (default MEMORY_SHARES, the stage
+  processes'; an unlisted kind counts 1); one process alone gets no cap ({}).
   """
   if len(kinds) < 2:
     return {}
-  shares = {k: MEMORY_SHARES.get(k, 1.0) for k in kinds}
+  table = MEMORY_SHARES if shares is None else shares
+  shares = {k: table.get(k, 1.0) for k in kinds}
   return {k: total * v / sum(shares.values()) for k, v in shares.items()}
 
 

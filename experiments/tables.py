@@ -87,6 +87,11 @@ PAPER_TABLE2 = {
 }
 TABLES = {1: tuple(PAPER_TABLE1), 2: tuple(PAPER_TABLE2), 3: tuple(PAPER_TABLE3)}
 ROW_JSON = "row.json"
+# Relative accelerator memory of the baseline rows' training programs at the gpu sizes (the
+# CPU compiler's temporaries: the diffuser's U-Net over 20 frames at batch 64 63.7 GB, the
+# image transformers at batch 128 10.8 GB; the planner's step, 31.9 GB there, ran in 26 GB
+# of an H100), for the rows trained at once (--parallel)
+ROW_MEMORY_SHARES = {"diffuser": 5.0, "image_bc": 1.0, "image_tt": 1.0, "state_bc": 0.4}
 
 
 def parse_rows(table, rows):
@@ -326,12 +331,12 @@ def write_table(workdir, table, rows, tasks=()):
 
 
 def run_baseline_rows_at_once(workdir, table, names, config_name, main, data_dir,
-                              time_budget=0.0, overrides=(), memory_total=0.9):
+                              time_budget=0.0, overrides=(), memory_total=0.95):
   """Baseline rows `names` trained and evaluated at once, each in a child process
   (`python -m experiments.tables --rows NAME`, logging to WORKDIR/table<N>/NAME.log) on the
   one accelerator: one row compiles while another trains, and the small transformers leave
-  most of the card to the others. Each child allocates memory on demand, capped at an
-  equal share of `memory_total` (unless XLA_PYTHON_CLIENT_MEM_FRACTION is set), and uses
+  most of the card to the others. Each child allocates memory on demand, capped at its
+  ROW_MEMORY_SHARES part of `memory_total` (unless XLA_PYTHON_CLIENT_MEM_FRACTION is set), and uses
   this process's persistent compilation cache (none when this process has none). Finished
   rows start no process. Returns {name: row dict, or None for a row the budget paused};
   RuntimeError naming the logs of the rows whose process failed (after all have ended)."""
@@ -342,8 +347,8 @@ def run_baseline_rows_at_once(workdir, table, names, config_name, main, data_dir
     if not _finished(row_dir, settings):
       todo.append(name)
   env = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false")
-  if len(todo) > 1 and "XLA_PYTHON_CLIENT_MEM_FRACTION" not in os.environ:
-    env["XLA_PYTHON_CLIENT_MEM_FRACTION"] = f"{memory_total / len(todo):.3f}"
+  fractions = ({} if "XLA_PYTHON_CLIENT_MEM_FRACTION" in os.environ
+               else reproduce.memory_fractions(todo, memory_total, ROW_MEMORY_SHARES))
   cache = jax.config.jax_compilation_cache_dir
   if cache:
     env["JAX_COMPILATION_CACHE_DIR"] = os.path.abspath(cache)
@@ -357,7 +362,9 @@ def run_baseline_rows_at_once(workdir, table, names, config_name, main, data_dir
              workdir, "--config", config_name, "--rows", name, "--data", data_dir,
              "--time_budget", repr(float(time_budget)),
              *([] if cache else ["--no_compile_cache"]), *overrides]
-      procs[name] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
+      row_env = dict(env, **({"XLA_PYTHON_CLIENT_MEM_FRACTION": f"{fractions[name]:.3f}"}
+                             if name in fractions else {}))
+      procs[name] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=row_env,
                                       preexec_fn=reproduce.die_with_parent), log)
       print(f"[tables] table {table}, row {name}: process {procs[name][0].pid}, log {log.name}",
             flush=True)

@@ -99,13 +99,26 @@ def test_baseline_rows_train_at_once_as_they_train_one_by_one(workdir, tmp_path)
 
 
 def test_a_failed_row_process_names_its_log(tmp_path, monkeypatch):
-  real = tables.subprocess.Popen
-  monkeypatch.setattr(tables.subprocess, "Popen", lambda cmd, **kw: real(
-      [tables.sys.executable, "-c", "import sys; sys.exit(3)"], **kw))
+  """Each row process gets its share of the accelerator's memory; one that fails (here every
+  one, exit 3) is named by its log once all have ended, and no table is written."""
+  real, started = tables.subprocess.Popen, {}
+
+  def popen(cmd, **kw):
+    started[cmd[cmd.index("--rows") + 1]] = kw["env"]
+    return real([tables.sys.executable, "-c", "import sys; sys.exit(3)"], **kw)
+
+  monkeypatch.setattr(tables.subprocess, "Popen", popen)
   monkeypatch.setattr(tables.reproduce, "stage_data", lambda *a: None)
-  with pytest.raises(RuntimeError, match=r"row process\(es\) failed; see .*table1/state_bc.log"):
-    tables.run(str(tmp_path), 1, "quick", rows="state_bc,unipi", parallel=True)
+  monkeypatch.delenv("XLA_PYTHON_CLIENT_MEM_FRACTION", raising=False)
+  with pytest.raises(RuntimeError, match=r"row process\(es\) failed; see .*table1/state_bc.log, "
+                                         r".*table1/diffuser.log"):
+    tables.run(str(tmp_path), 1, "quick", rows="state_bc,diffuser,unipi", parallel=True)
   assert not os.path.exists(os.path.join(str(tmp_path), "table1.md"))
+  assert sorted(started) == ["diffuser", "state_bc"]
+  # 0.95 split 0.4 : 5
+  assert [started[k]["XLA_PYTHON_CLIENT_MEM_FRACTION"] for k in ("state_bc", "diffuser")] == [
+      "0.070", "0.880"]
+  assert all(e["XLA_PYTHON_CLIENT_PREALLOCATE"] == "false" for e in started.values())
 
 
 @pytest.mark.slow
