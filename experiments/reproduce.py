@@ -424,7 +424,7 @@ def stop_processes(procs, grace_s=10.0):
   for p in alive:
     try:
       p.wait(timeout=max(0.1, grace_s - (time.perf_counter() - t0)))
-    except Exception:  # subprocess.TimeoutExpired
+    except subprocess.TimeoutExpired:
       p.kill()
       p.wait()
 
