@@ -338,8 +338,8 @@ def run_baseline_rows_at_once(workdir, table, names, config_name, main, data_dir
   most of the card to the others. Each child allocates memory on demand, capped at its
   ROW_MEMORY_SHARES part of `memory_total` (unless XLA_PYTHON_CLIENT_MEM_FRACTION is set), and uses
   this process's persistent compilation cache (none when this process has none). Finished
-  rows start no process. Returns {name: row dict, or None for a row the budget paused};
-  RuntimeError naming the logs of the rows whose process failed (after all have ended)."""
+  rows start no process. Returns ({name: row dict, or None for a row the budget paused or
+  whose process failed}, [the logs of the failed processes])."""
   todo = []
   for name in names:
     row_dir, _, settings = _baseline_row(workdir, name, config_name, main, data_dir, table)
@@ -378,13 +378,11 @@ def run_baseline_rows_at_once(workdir, table, names, config_name, main, data_dir
     reproduce.stop_processes([p for p, _ in procs.values()])
     if previous is not None:
       signal.signal(signal.SIGTERM, previous)
-  if failed:
-    raise RuntimeError(f"table {table}: row process(es) failed; see {', '.join(failed)}")
   out = {}
   for name in names:
     row_dir, _, settings = _baseline_row(workdir, name, config_name, main, data_dir, table)
     out[name] = _finished(row_dir, settings)
-  return out
+  return out, failed
 
 
 def run(workdir, table, config_name="quick", rows="", unipi=None, data=None, time_budget=0.0,
@@ -393,7 +391,8 @@ def run(workdir, table, config_name="quick", rows="", unipi=None, data=None, tim
 
   `overrides` (`--config.KEY=VALUE` of the main-job config) apply to every row. With
   `parallel`, the baseline rows train at once in processes of their own
-  (`run_baseline_rows_at_once`), then the main-job rows run one after another."""
+  (`run_baseline_rows_at_once`), then the main-job rows run one after another; when a row's
+  process fails, the table is written with the other rows, then RuntimeError names its log."""
   if table not in TABLES:
     raise ValueError(f"--table {table}; expected one of {sorted(TABLES)}")
   if time_budget < 0:
@@ -419,11 +418,12 @@ def run(workdir, table, config_name="quick", rows="", unipi=None, data=None, tim
   data_dir = data or os.path.join(workdir, workdir_lib.DATA)
   if table in (1, 2) and not data and any(n != "unipi" for n in picked):
     reproduce.stage_data(main, workdir)   # resumes / finds the dataset complete
-  out = {}
+  out, failed = {}, []
   at_once = [n for n in picked if table in (1, 2) and n != "unipi"] if parallel else []
   if at_once:
-    out.update(run_baseline_rows_at_once(workdir, table, at_once, config_name, main, data_dir,
-                                         time_budget, overrides))
+    rows_at_once, failed = run_baseline_rows_at_once(workdir, table, at_once, config_name, main,
+                                                     data_dir, time_budget, overrides)
+    out.update(rows_at_once)
   for name in picked:
     if name in out:
       continue
@@ -437,6 +437,8 @@ def run(workdir, table, config_name="quick", rows="", unipi=None, data=None, tim
   path = write_table(workdir, table, {name: out[name] for name in picked}, tasks)
   with open(path) as f:
     print(f.read())
+  if failed:   # the table holds the rows that finished; a rerun retries the others
+    raise RuntimeError(f"table {table}: row process(es) failed; see {', '.join(failed)}")
   return path
 
 

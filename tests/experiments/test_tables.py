@@ -100,7 +100,7 @@ def test_baseline_rows_train_at_once_as_they_train_one_by_one(workdir, tmp_path)
 
 def test_a_failed_row_process_names_its_log(tmp_path, monkeypatch):
   """Each row process gets its share of the accelerator's memory; one that fails (here every
-  one, exit 3) is named by its log once all have ended, and no table is written."""
+  one, exit 3) is named by its log once all have ended, after the table of the other rows."""
   real, started = tables.subprocess.Popen, {}
 
   def popen(cmd, **kw):
@@ -112,8 +112,9 @@ def test_a_failed_row_process_names_its_log(tmp_path, monkeypatch):
   monkeypatch.delenv("XLA_PYTHON_CLIENT_MEM_FRACTION", raising=False)
   with pytest.raises(RuntimeError, match=r"row process\(es\) failed; see .*table1/state_bc.log, "
                                          r".*table1/diffuser.log"):
-    tables.run(str(tmp_path), 1, "quick", rows="state_bc,diffuser,unipi", parallel=True)
-  assert not os.path.exists(os.path.join(str(tmp_path), "table1.md"))
+    tables.run(str(tmp_path), 1, "quick", rows="state_bc,diffuser", parallel=True)
+  md = open(os.path.join(str(tmp_path), "table1.md")).read()
+  assert "| State + Transformer BC, ours | - | - | - | - |" in md
   assert sorted(started) == ["diffuser", "state_bc"]
   # 0.95 split 0.4 : 5
   assert [started[k]["XLA_PYTHON_CLIENT_MEM_FRACTION"] for k in ("state_bc", "diffuser")] == [
