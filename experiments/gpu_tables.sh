@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
-# Rows of Table 1, 2 or 3 on the GPU machine, one resumable command of at most BUDGET_S:
+# Rows of Table 1, 2 or 3 on the GPU machine, each under BUDGET_S (with --parallel the baseline rows
+# run at once, so that their part of the command takes about BUDGET_S), resumable on a warm machine:
 #
 #   bash experiments/gpu_tables.sh TABLE BUDGET_S [WORKDIR] [-- TABLES ARGS]
 #   e.g. bash experiments/gpu_tables.sh 1 540 runs/tables -- --config gpu --unipi runs/gpu \
-#          --data runs/gpu/data --parallel
+#          --data runs/gpu/data --parallel --evaluate_paused
 #
 # Installs the carried wheels (.whl/, BUILD.md section 4), samples nvidia-smi every 5 s, runs
 # `python -m experiments.tables --table TABLE --workdir WORKDIR --time_budget BUDGET_S ARGS`

@@ -126,13 +126,20 @@ def _row_settings(table, row, config_name, main, extra):
           "eval": json.loads(main.eval.to_json()), **extra}
 
 
-def _finished(row_dir, settings):
+def _recorded(row_dir, settings):
+  """The row `row_dir` holds for `settings` (finished, or evaluated where the time budget
+  paused it: "paused" names how far), else None."""
   path = os.path.join(row_dir, ROW_JSON)
   if not os.path.exists(path):
     return None
   with open(path) as f:
     done = json.load(f)
   return done if done.get("settings") == settings else None
+
+
+def _finished(row_dir, settings):
+  done = _recorded(row_dir, settings)
+  return None if done is None or done.get("paused") else done
 
 
 def _check_row_dir(row_dir, settings):
@@ -175,8 +182,11 @@ def _baseline_row(workdir, name, config_name, main, data_dir, table):
   return row_dir, config, settings
 
 
-def run_baseline_row(workdir, name, config_name, main, data_dir, time_budget=0.0, table=1):
-  """Trains and evaluates baseline `name` in WORKDIR/table<table>/<name>; returns its row dict."""
+def run_baseline_row(workdir, name, config_name, main, data_dir, time_budget=0.0, table=1,
+                     evaluate_paused=False):
+  """Trains and evaluates baseline `name` in WORKDIR/table<table>/<name>; returns its row dict
+  (None when the time budget paused it, unless `evaluate_paused`: then the row of the policy
+  it reached, marked "paused", which a rerun continues)."""
   row_dir, config, settings = _baseline_row(workdir, name, config_name, main, data_dir, table)
   _check_row_dir(row_dir, settings)
   done = _finished(row_dir, settings)
@@ -187,21 +197,25 @@ def run_baseline_row(workdir, name, config_name, main, data_dir, time_budget=0.0
   policy_dir = os.path.join(row_dir, workdir_lib.POLICY)
   state = train_and_evaluate(config, policy_dir, deadline=deadline)
   steps = int(state.step)
+  paused = None
   if steps < int(config.train.num_steps):
-    print(f"[tables] {name}: paused at {steps}/{config.train.num_steps} updates (time budget); "
-          "rerun to continue", flush=True)
-    return None
+    paused = f"{steps}/{config.train.num_steps} updates"
+    print(f"[tables] {name}: paused at {paused} (time budget); rerun to continue"
+          + ("; evaluated as it is" if evaluate_paused else ""), flush=True)
+    if not evaluate_paused:
+      return None
   _, fields = _evaluate_row(row_dir, main, "baseline", data_dir, "eval_baseline")
-  row = {"settings": settings, **fields, "updates": steps,
+  row = {"settings": settings, **fields, "updates": steps, **({"paused": paused} if paused else {}),
          "seconds": time.time() - t0, "results": os.path.join(row_dir, "eval_baseline")}
   atomic.write_json(os.path.join(row_dir, ROW_JSON), row, allow_nan=False)
   return row
 
 
 def run_main_job_row(workdir, table, name, config_name, time_budget=0.0, unipi=None,
-                     overrides=()):
+                     overrides=(), evaluate_paused=False):
   """A main-job row (an ablation, or UniPi): `unipi`'s finished report when given for the
-  UniPi row, else a main job with the row's overrides in WORKDIR/table<N>/<name>."""
+  UniPi row, else a main job with the row's overrides in WORKDIR/table<N>/<name> (with
+  `evaluate_paused`, evaluated where the time budget paused it, marked "paused")."""
   if name == "unipi" and unipi:
     path = os.path.join(unipi, reproduce.REPORT_JSON)
     if not os.path.exists(path):
@@ -233,12 +247,17 @@ def run_main_job_row(workdir, table, name, config_name, time_budget=0.0, unipi=N
     return done
   t0 = time.time()
   report = reproduce.run(row_dir, config_name, overrides, time_budget=time_budget,
-                        evaluate_paused=False)   # a paused row resumes on the next command
+                        evaluate_paused=evaluate_paused)   # a paused row resumes next command
   if report is None:
     return None
   with open(os.path.join(row_dir, reproduce.REPORT_JSON)) as f:
-    fields = _report_fields(json.load(f))
-  row = {"settings": settings, **fields, "seconds": time.time() - t0}
+    report = json.load(f)
+  fields = _report_fields(report)
+  paused = ", ".join(f"{k} {v.get('steps')}/{v.get('num_steps')}"
+                     for k, v in report["stages"].items()
+                     if isinstance(v, dict) and not v.get("complete", True))
+  row = {"settings": settings, **fields, **({"paused": paused} if paused else {}),
+         "seconds": time.time() - t0}
   atomic.write_json(os.path.join(row_dir, ROW_JSON), row, allow_nan=False)
   return row
 
@@ -265,6 +284,11 @@ def _fmt(cell):
   return f"{cell['mean']:.1f} +- {cell['stderr']:.1f} (n={cell['episodes']})" if cell else "-"
 
 
+def _paused(row):
+  """A row's label suffix: how far training got where the time budget paused it."""
+  return f" (paused at {row['paused']})" if row and row.get("paused") else ""
+
+
 def table2_markdown(rows, tasks):
   """Markdown of Table 2: a paper line and an ours line per row, one column per test task
   (the paper's number where the task is one of its three, else "-")."""
@@ -277,7 +301,8 @@ def table2_markdown(rows, tasks):
     paper_of = dict(zip(suites.CLIPORT_TEST, paper))
     lines.append(f"| {label}, paper | " + " | ".join(
         f"{paper_of[t]:.1f}" if t in paper_of else "-" for t in tasks) + " |")
-    lines.append(f"| {label}, ours | " + " | ".join(_fmt(_task_cell(row, t)) for t in tasks)
+    lines.append(f"| {label}, ours{_paused(row)} | "
+                 + " | ".join(_fmt(_task_cell(row, t)) for t in tasks)
                  + " |")
   return "\n".join(lines)
 
@@ -292,15 +317,15 @@ def table_markdown(table, rows):
       lines.append(f"| {label}, paper | " + " | ".join(f"{m:.1f} +- {e:.1f}" for m, e in paper)
                    + " |")
       ours = [_cell(row and row["table"], s, k) for s, k in CELLS]
-      lines.append(f"| {label}, ours | " + " | ".join(_fmt(c) for c in ours) + " |")
+      lines.append(f"| {label}, ours{_paused(row)} | " + " | ".join(_fmt(c) for c in ours) + " |")
     return "\n".join(lines)
   lines = ["| row | Place seen, paper | Place seen, ours | Relation seen, paper | "
            "Relation seen, ours |", "|---|---|---|---|---|"]
   for name, row in rows.items():
     label, place, rel = PAPER_TABLE3[name]
     t = row and row["table"]
-    lines.append(f"| {label} | {place:.1f} | {_fmt(_cell(t, 'seen', 'place'))} | {rel:.1f} | "
-                 f"{_fmt(_cell(t, 'seen', 'relation'))} |")
+    lines.append(f"| {label}{_paused(row)} | {place:.1f} | {_fmt(_cell(t, 'seen', 'place'))} | "
+                 f"{rel:.1f} | {_fmt(_cell(t, 'seen', 'relation'))} |")
   return "\n".join(lines)
 
 
@@ -331,7 +356,8 @@ def write_table(workdir, table, rows, tasks=()):
 
 
 def run_baseline_rows_at_once(workdir, table, names, config_name, main, data_dir,
-                              time_budget=0.0, overrides=(), memory_total=0.95):
+                              time_budget=0.0, overrides=(), memory_total=0.95,
+                              evaluate_paused=False):
   """Baseline rows `names` trained and evaluated at once, each in a child process
   (`python -m experiments.tables --rows NAME`, logging to WORKDIR/table<N>/NAME.log) on the
   one accelerator: one row compiles while another trains, and the small transformers leave
@@ -361,6 +387,7 @@ def run_baseline_rows_at_once(workdir, table, names, config_name, main, data_dir
       cmd = [sys.executable, "-m", "experiments.tables", "--table", str(table), "--workdir",
              workdir, "--config", config_name, "--rows", name, "--data", data_dir,
              "--time_budget", repr(float(time_budget)),
+             *(["--evaluate_paused"] if evaluate_paused else []),
              *([] if cache else ["--no_compile_cache"]), *overrides]
       row_env = dict(env, **({"XLA_PYTHON_CLIENT_MEM_FRACTION": f"{fractions[name]:.3f}"}
                              if name in fractions else {}))
@@ -381,18 +408,20 @@ def run_baseline_rows_at_once(workdir, table, names, config_name, main, data_dir
   out = {}
   for name in names:
     row_dir, _, settings = _baseline_row(workdir, name, config_name, main, data_dir, table)
-    out[name] = _finished(row_dir, settings)
+    out[name] = _recorded(row_dir, settings) if evaluate_paused else _finished(row_dir, settings)
   return out, failed
 
 
 def run(workdir, table, config_name="quick", rows="", unipi=None, data=None, time_budget=0.0,
-        overrides=(), parallel=False):
+        overrides=(), parallel=False, evaluate_paused=False):
   """Runs the missing rows of `table` into `workdir`; returns the table's markdown path.
 
   `overrides` (`--config.KEY=VALUE` of the main-job config) apply to every row. With
   `parallel`, the baseline rows train at once in processes of their own
   (`run_baseline_rows_at_once`), then the main-job rows run one after another; when a row's
-  process fails, the table is written with the other rows, then RuntimeError names its log."""
+  process fails, the table is written with the other rows, then RuntimeError names its log.
+  With `evaluate_paused`, a row the time budget paused is evaluated where it is (marked
+  "paused" in the table); a rerun continues its training and evaluates it again."""
   if table not in TABLES:
     raise ValueError(f"--table {table}; expected one of {sorted(TABLES)}")
   if time_budget < 0:
@@ -421,8 +450,9 @@ def run(workdir, table, config_name="quick", rows="", unipi=None, data=None, tim
   out, failed = {}, []
   at_once = [n for n in picked if table in (1, 2) and n != "unipi"] if parallel else []
   if at_once:
-    rows_at_once, failed = run_baseline_rows_at_once(workdir, table, at_once, config_name, main,
-                                                     data_dir, time_budget, overrides)
+    rows_at_once, failed = run_baseline_rows_at_once(
+        workdir, table, at_once, config_name, main, data_dir, time_budget, overrides,
+        evaluate_paused=evaluate_paused)
     out.update(rows_at_once)
   for name in picked:
     if name in out:
@@ -430,10 +460,10 @@ def run(workdir, table, config_name="quick", rows="", unipi=None, data=None, tim
     print(f"[tables] table {table}, row {name} ...", flush=True)
     if table in (1, 2) and name != "unipi":
       out[name] = run_baseline_row(workdir, name, config_name, main, data_dir, time_budget,
-                                   table=table)
+                                   table=table, evaluate_paused=evaluate_paused)
     else:
       out[name] = run_main_job_row(workdir, table, name, config_name, time_budget, unipi,
-                                   overrides)
+                                   overrides, evaluate_paused=evaluate_paused)
   path = write_table(workdir, table, {name: out[name] for name in picked}, tasks)
   with open(path) as f:
     print(f.read())
@@ -453,6 +483,9 @@ def main(argv=None):
   p.add_argument("--data", default=None, help="the baselines' dataset (default: WORKDIR/data)")
   p.add_argument("--time_budget", type=float, default=0.0, metavar="SECONDS",
                  help="per row: stop training in time to evaluate; rerun to continue")
+  p.add_argument("--evaluate_paused", action="store_true",
+                 help="evaluate a row the time budget paused where it is (marked paused; a "
+                      "rerun continues it)")
   p.add_argument("--parallel", action="store_true",
                  help="train and evaluate the baseline rows at once, a process each, on the "
                       "one accelerator (logs: WORKDIR/table<N>/<row>.log)")
@@ -466,7 +499,7 @@ def main(argv=None):
   if not a.no_compile_cache:
     cli.use_compile_cache(os.path.join(a.workdir, cli.WORKDIR_CACHE))
   return run(a.workdir, a.table, a.config, a.rows, a.unipi, a.data, a.time_budget, rest,
-             parallel=a.parallel)
+             parallel=a.parallel, evaluate_paused=a.evaluate_paused)
 
 
 if __name__ == "__main__":

@@ -98,6 +98,27 @@ def test_baseline_rows_train_at_once_as_they_train_one_by_one(workdir, tmp_path)
   assert json.load(open(os.path.join(wd, "table1.json"))) == rows and again.endswith("table1.md")
 
 
+@pytest.mark.slow
+def test_a_paused_row_is_evaluated_where_it_is_and_continued(workdir, tmp_path, capsys):
+  """--evaluate_paused: a baseline row the budget stopped early is evaluated and marked
+  paused (not finished); the next command continues its training and evaluates it again."""
+  wd, data = str(tmp_path), os.path.join(workdir, "data")
+  tables.run(wd, 1, "quick", rows="state_bc", data=data, overrides=TINY, time_budget=1e-3,
+             evaluate_paused=True)
+  row = json.load(open(os.path.join(wd, "table1.json")))["state_bc"]
+  updates = row["updates"]
+  assert 0 < updates < 30 and row["paused"] == f"{updates}/30 updates"
+  assert sum(row["table"][s][k]["episodes"] for s in ("seen", "novel")
+             for k in ("place", "relation")) == 4
+  assert f"| State + Transformer BC, ours (paused at {updates}/30 updates) |" in open(
+      os.path.join(wd, "table1.md")).read()
+  tables.run(wd, 1, "quick", rows="state_bc", data=data, overrides=TINY, evaluate_paused=True)
+  row = json.load(open(os.path.join(wd, "table1.json")))["state_bc"]
+  assert row["updates"] == 30 and "paused" not in row
+  assert _losses(os.path.join(wd, "table1", "state_bc", "policy"))[-1] == _losses(
+      os.path.join(workdir, "table1", "state_bc", "policy"))[-1]   # resumed, not restarted
+
+
 def test_a_failed_row_process_names_its_log(tmp_path, monkeypatch):
   """Each row process gets its share of the accelerator's memory; one that fails (here every
   one, exit 3) is named by its log once all have ended, after the table of the other rows."""
