@@ -236,7 +236,7 @@ def run_main_job_row(workdir, table, name, config_name, time_budget=0.0, unipi=N
         raise ValueError(f"--unipi {unipi} was evaluated with eval.{key}={got.get(key)!r}; the "
                          f"rows of config {config_name!r} use {want[key]!r} (the same fresh "
                          "scenes are needed)")
-    return dict(_report_fields(report), source=path)
+    return dict(_report_fields(report), source=path)   # "paused": where its budget stopped it
   row_dir = os.path.join(workdir, f"table{table}", name)
   overrides = tuple(overrides) + ABLATIONS[name]
   main = reproduce.load_config(config_name, overrides)
@@ -252,22 +252,22 @@ def run_main_job_row(workdir, table, name, config_name, time_budget=0.0, unipi=N
     return None
   with open(os.path.join(row_dir, reproduce.REPORT_JSON)) as f:
     report = json.load(f)
-  fields = _report_fields(report)
-  paused = ", ".join(f"{k} {v.get('steps')}/{v.get('num_steps')}"
-                     for k, v in report["stages"].items()
-                     if isinstance(v, dict) and not v.get("complete", True))
-  row = {"settings": settings, **fields, **({"paused": paused} if paused else {}),
-         "seconds": time.time() - t0}
+  row = {"settings": settings, **_report_fields(report), "seconds": time.time() - t0}
   atomic.write_json(os.path.join(row_dir, ROW_JSON), row, allow_nan=False)
   return row
 
 
 def _report_fields(report):
-  """A main job's report.json -> the row's results: {"table"} or, multi-task, {"tasks"}."""
+  """A main job's report.json -> the row's results: {"table"} or, multi-task, {"tasks"}, and
+  "paused" (the models' updates of their budgets) when the time budget stopped any of them."""
   res = report["results"]
+  paused = ", ".join(f"{k} {v.get('steps')}/{v.get('num_steps')}"
+                     for k, v in report.get("stages", {}).items()
+                     if isinstance(v, dict) and not v.get("complete", True))
+  out = {"paused": paused} if paused else {}
   if "tasks" in res:
-    return {"tasks": {t: r["success"] for t, r in res["tasks"].items()}}
-  return {"table": res["table"]}
+    return {"tasks": {t: r["success"] for t, r in res["tasks"].items()}, **out}
+  return {"table": res["table"], **out}
 
 
 def _task_cell(row, task):

@@ -215,3 +215,15 @@ def test_the_rows_share_one_compilation_cache(tmp_path, monkeypatch):
   finally:
     jax.config.update("jax_compilation_cache_dir", cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", min_s)
+
+
+def test_a_paused_main_job_row_says_how_far_its_models_got():
+  report = {"results": {"table": {}}, "stages": {
+      "data": {"episodes": 8}, "idm": {"complete": True, "steps": 4000, "num_steps": 4000},
+      "planner": {"complete": False, "steps": 2871, "num_steps": 8000}}}
+  fields = tables._report_fields(report)
+  assert fields == {"table": {}, "paused": "planner 2871/8000"}
+  md = tables.table_markdown(1, {"unipi": fields})
+  assert "| UniPi, ours (paused at planner 2871/8000) | - | - | - | - |" in md
+  del report["stages"]["planner"]
+  assert tables._report_fields(report) == {"table": {}}
