@@ -128,8 +128,10 @@ def gpu_config():
   what the models reached. The planner and TSR see a quarter of their clips
   start mid-episode (so replanning is in distribution) and weight the pixels
   that change 5x (the arm and the moved block are a few percent of a frame).
-  The TSR (600 updates) and the IDM (6000, its convolutions in bfloat16) stop
-  early; the planner, the weakest link, trains until the budget stops it.
+  The TSR (600 updates) and the IDM (4000, its convolutions in bfloat16) stop
+  early; the planner, the weakest link, trains at learning rate 4e-4 until the
+  budget stops it (5157 updates and 52.5 / 41.0 / 41.0 / 40.0 on an H100, BUILD.md
+  section 5, "The 10-minute run reaches its goal").
   Sampling: 8 DDIM steps with guidance 1 (coarse), 4 without guidance
   (temporal SR, conditioned on the coarse plan), 200 fresh scenes per cell,
   open loop.
@@ -154,14 +156,21 @@ def gpu_config():
     k.optim.warmup_steps = 100
     k.video.random_start, k.video.start_stride = 0.25, 4
     k.diffusion.change_weight = 4.0
-  c.idm.train.num_steps, c.idm.train.checkpoint_every = 6000, 2000
+  # twice the learning rate of run 5 and of the shipped run: in ten minutes the planner
+  # trains about 5000 updates, where success still climbs steeply with updates
+  c.planner.optim.lr = 4e-4
+  # 4000 updates: the IDM shares the card with the planner while it trains (about 58 updates/s
+  # beside it; its training-batch tip error is 1.6-2.0 cm from update 3600 on at 6000 too)
+  c.idm.train.num_steps, c.idm.train.checkpoint_every = 4000, 2000
   c.idm.idm.num_episodes = 0
   c.idm.optim.warmup_steps, c.idm.optim.lr = 200, 3e-4
   # the IDM's full-resolution 128-channel convolutions are the run's largest model FLOPs
   # (6000 x 2.56 TFLOP against the planner's 2500 x 5.08 of run 5, BUILD.md section 5):
   # computed in bfloat16 (params, norms and MLP stay float32); float32 off a GPU
   c.idm.model.overrides.dtype = "bfloat16"
-  c.time_budget_s, c.evaluate_paused, c.eval_reserve_s = 560.0, True, 100.0
+  # the evaluation (400 scenes per split at 8 + 4 sampling steps, its programs compiled ahead)
+  # took 56 s of its 80-second reserve on an H100
+  c.time_budget_s, c.evaluate_paused, c.eval_reserve_s = 560.0, True, 80.0
   # 8 coarse and 4 TSR sampling steps: on the shipped planner they beat 16 and 8 (400 H100
   # scenes per split, sign test p = 0.009; BUILD.md section 5, "The shipped agent at 400
   # scenes per split"), so every gpu main job and table row samples so
@@ -223,6 +232,7 @@ def cliport_gpu_config():
   c.planner.train.num_steps = 2500
   c.data.episodes, c.data.batch = 11 * 512, 512
   c.eval.episodes = 200
+  c.eval_reserve_s = 100.0           # its evaluation compiles one program per test task
   return c
 
 
@@ -244,6 +254,7 @@ def gpu_more_config():
     c[kind].train.init_from = f"{PRETRAINED}/{kind}"
   c.idm.model.overrides.dtype = None   # the shipped IDM as it was trained (float32)
   c.planner.train.num_steps = 10000
+  c.planner.optim.lr = 2e-4          # the shipped run's (the gpu run's is 4e-4)
   # half of the planner's clips start mid-episode (the shipped run: a quarter): the
   # closed loop replans from mid-episode frames, which run 5's planner had seen too little
   # of (BUILD.md, the closed loop on the shipped weights)
