@@ -429,7 +429,7 @@ def stop_processes(procs, grace_s=10.0):
       p.wait()
 
 
-def _terminate_on_sigterm():
+def terminate_on_sigterm():
   """SIGTERM raises SystemExit in the main thread, so that `finally` blocks stop the children."""
   if threading.current_thread() is threading.main_thread():
     return signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
@@ -518,7 +518,7 @@ def run_stage_processes(workdir, name, overrides, kinds, optional=(), deadline=N
   `overrides`). Returns {kind: stage result}.
   """
   c = load_config(name, overrides)
-  previous = _terminate_on_sigterm()
+  previous = terminate_on_sigterm()
   fractions = ({} if "XLA_PYTHON_CLIENT_MEM_FRACTION" in os.environ
                else memory_fractions(kinds, total=memory_total))
   procs = {kind: start_stage_process(c, workdir, name, overrides, kind, fractions.get(kind),

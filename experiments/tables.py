@@ -379,7 +379,7 @@ def run_baseline_rows_at_once(workdir, table, names, config_name, main, data_dir
   if cache:
     env["JAX_COMPILATION_CACHE_DIR"] = os.path.abspath(cache)
   procs, failed = {}, []
-  previous = reproduce._terminate_on_sigterm()
+  previous = reproduce.terminate_on_sigterm()
   try:
     for name in todo:
       os.makedirs(os.path.join(workdir, f"table{table}"), exist_ok=True)
