@@ -475,6 +475,19 @@ def memory_fractions(kinds, total=0.9, shares=None):
   return {k: total * v / sum(shares.values()) for k, v in shares.items()}
 
 
+def child_env(fraction=None):
+  """(environment, cache dir or None) of a child process sharing this one's accelerator: memory
+  allocated on demand, capped at `fraction` of it when given (XLA_PYTHON_CLIENT_MEM_FRACTION),
+  and this process's persistent compilation cache (none when this process has none)."""
+  env = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false")
+  cache = jax.config.jax_compilation_cache_dir
+  if cache:
+    env["JAX_COMPILATION_CACHE_DIR"] = os.path.abspath(cache)
+  if fraction is not None:
+    env["XLA_PYTHON_CLIENT_MEM_FRACTION"] = f"{fraction:.3f}"
+  return env, cache
+
+
 def start_stage_process(c, workdir, name, overrides, kind, fraction=None, deadline=None,
                         overwrite=False):
   """Starts `--stage KIND` in a child process logging to DIR/KIND.log; returns (Popen, log).
@@ -483,12 +496,7 @@ def start_stage_process(c, workdir, name, overrides, kind, fraction=None, deadli
   (XLA_PYTHON_CLIENT_MEM_FRACTION), uses this process's persistent compilation cache (none
   when this process has none), and (the data stage) gets `data.xla_flags` appended to XLA_FLAGS.
   """
-  env = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false")
-  cache = jax.config.jax_compilation_cache_dir
-  if cache:
-    env["JAX_COMPILATION_CACHE_DIR"] = os.path.abspath(cache)
-  if fraction is not None:
-    env["XLA_PYTHON_CLIENT_MEM_FRACTION"] = f"{fraction:.3f}"
+  env, cache = child_env(fraction)
   if kind == "data" and c.data.xla_flags:
     env["XLA_FLAGS"] = " ".join(f for f in (env.get("XLA_FLAGS", ""), c.data.xla_flags) if f)
   cmd = [sys.executable, "-m", "experiments.reproduce", "--workdir", workdir, "--config", name,

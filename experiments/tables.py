@@ -41,8 +41,6 @@ import subprocess
 import sys
 import time
 
-import jax
-
 from experiments import cli, reproduce
 from unipi_jax import atomic
 from unipi_jax.envs import suites
@@ -366,31 +364,26 @@ def run_baseline_rows_at_once(workdir, table, names, config_name, main, data_dir
   this process's persistent compilation cache (none when this process has none). Finished
   rows start no process. Returns ({name: row dict, or None for a row the budget paused or
   whose process failed}, [the logs of the failed processes])."""
-  todo = []
+  rows = {}
   for name in names:
     row_dir, _, settings = _baseline_row(workdir, name, config_name, main, data_dir, table)
     _check_row_dir(row_dir, settings)
-    if not _finished(row_dir, settings):
-      todo.append(name)
-  env = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false")
+    rows[name] = (row_dir, settings)
+  todo = [name for name, (row_dir, settings) in rows.items() if not _finished(row_dir, settings)]
   fractions = ({} if "XLA_PYTHON_CLIENT_MEM_FRACTION" in os.environ
                else reproduce.memory_fractions(todo, memory_total, ROW_MEMORY_SHARES))
-  cache = jax.config.jax_compilation_cache_dir
-  if cache:
-    env["JAX_COMPILATION_CACHE_DIR"] = os.path.abspath(cache)
   procs, failed = {}, []
   previous = reproduce.terminate_on_sigterm()
   try:
     for name in todo:
       os.makedirs(os.path.join(workdir, f"table{table}"), exist_ok=True)
       log = open(os.path.join(workdir, f"table{table}", f"{name}.log"), "w")
+      row_env, cache = reproduce.child_env(fractions.get(name))
       cmd = [sys.executable, "-m", "experiments.tables", "--table", str(table), "--workdir",
              workdir, "--config", config_name, "--rows", name, "--data", data_dir,
              "--time_budget", repr(float(time_budget)),
              *(["--evaluate_paused"] if evaluate_paused else []),
              *([] if cache else ["--no_compile_cache"]), *overrides]
-      row_env = dict(env, **({"XLA_PYTHON_CLIENT_MEM_FRACTION": f"{fractions[name]:.3f}"}
-                             if name in fractions else {}))
       procs[name] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=row_env,
                                       preexec_fn=reproduce.die_with_parent), log)
       print(f"[tables] table {table}, row {name}: process {procs[name][0].pid}, log {log.name}",
@@ -405,11 +398,8 @@ def run_baseline_rows_at_once(workdir, table, names, config_name, main, data_dir
     reproduce.stop_processes([p for p, _ in procs.values()])
     if previous is not None:
       signal.signal(signal.SIGTERM, previous)
-  out = {}
-  for name in names:
-    row_dir, _, settings = _baseline_row(workdir, name, config_name, main, data_dir, table)
-    out[name] = _recorded(row_dir, settings) if evaluate_paused else _finished(row_dir, settings)
-  return out, failed
+  read = _recorded if evaluate_paused else _finished
+  return {name: read(row_dir, settings) for name, (row_dir, settings) in rows.items()}, failed
 
 
 def run(workdir, table, config_name="quick", rows="", unipi=None, data=None, time_budget=0.0,
