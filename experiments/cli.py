@@ -3,7 +3,9 @@
 Bad input raises ValueError / FileNotFoundError (and a held lock LockHeldError)
 naming the value; a user needs that sentence, not the stack. `--debug`
 anywhere on the command line is removed before `main` parses its arguments and
-lets the exception propagate.
+lets the exception propagate. On the CPU backend the environments' batched Cholesky solves
+are lowered to XLA's own ops first (`unipi_jax.envs.cpu_linalg`: jaxlib's LAPACK kernels can
+deadlock at large batches on few cores).
 
 The config helpers load ml_collections config files and their `--config.KEY=VALUE`
 overrides, the one way every command reads a config (experiments/train.py and
@@ -23,6 +25,8 @@ USER_ERRORS = (ValueError, FileNotFoundError, NotADirectoryError, LockHeldError)
 
 def run_main(main, prog=None):
   """Calls `main()`; a user error becomes `prog: error: <one line>` on stderr and exit 2."""
+  from unipi_jax.envs.cpu_linalg import use_xla_linalg_on_cpu
+  use_xla_linalg_on_cpu()
   debug = "--debug" in sys.argv[1:]
   if debug:
     sys.argv = [a for a in sys.argv if a != "--debug"]

@@ -18,6 +18,11 @@ jax.config.update("jax_compilation_cache_dir", os.environ.get(
     "UNIPI_JAX_TEST_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "unipi_jax", "jax_test_cache")))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
+# the linear-algebra lowerings the command-line entry points use (experiments.cli.run_main)
+from unipi_jax.envs.cpu_linalg import use_xla_linalg_on_cpu  # noqa: E402
+
+use_xla_linalg_on_cpu()
+
 
 def pytest_collection_modifyitems(config, items):
   has_gpu = any(d.platform == "gpu" for d in jax.devices())
