@@ -26,10 +26,12 @@ python3 -m experiments.tables --table "$TABLE" --workdir "$WORKDIR" --time_budge
   2>&1 | tee "$OUT/tables.log"
 RC=${PIPESTATUS[0]}
 kill "$SMI" 2>/dev/null
-( cd "$WORKDIR" && find . -path ./.jax_cache -prune -o \( -name "table$TABLE*" -o -name '*.log' \
-    -o -name row.json -o -name metrics.jsonl -o -name results.json -o -name report.md \
-    -o -name report.json -o -name '*.gif' \) -print \
-    | grep -v '^./.jax_cache$' | grep -v '/policy/.*\.gif$' \
-    | tar czf "$OUT/tables.tar.gz" --ignore-failed-read -T - 2>/dev/null )
+# plain files only (a bare `-name "table1*"` matched the folder table1/ and tar took all of it,
+# checkpoints included: 2.2 GB), none over 3 MB
+( cd "$WORKDIR" && find . \( -path ./.jax_cache -o -path ./data \) -prune -o -type f -size -3M \
+    \( -name "table$TABLE*" -o -name '*.log' -o -name row.json -o -name metrics.jsonl \
+    -o -name results.json -o -name report.md -o -name report.json -o -name '*.gif' \) -print \
+    | grep -v '/policy/.*\.gif$' \
+    | tar czf "$OUT/tables.tar.gz" --no-recursion --ignore-failed-read -T - 2>/dev/null )
 ls -la "$OUT"
 exit "$RC"
