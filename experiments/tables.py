@@ -327,6 +327,17 @@ def table_markdown(table, rows):
   return "\n".join(lines)
 
 
+def paper_cells(table, name, tasks=()):
+  """The paper's numbers of row `name` as fractions, one per cell of the chart (None where the
+  paper has none: a Table 2 task that is not one of its three)."""
+  if table == 1:
+    return [mean / 100 for mean, _ in PAPER_TABLE1[name][1:]]
+  if table == 3:
+    return [v / 100 for v in PAPER_TABLE3[name][1:]]
+  paper_of = dict(zip(suites.CLIPORT_TEST, PAPER_TABLE2[name][1:]))
+  return [paper_of[t] / 100 if t in paper_of else None for t in tasks]
+
+
 def write_table(workdir, table, rows, tasks=()):
   """WORKDIR/table<N>.md, .json and .png from the rows ({name: row dict or None}); Table 2's
   columns are `tasks`."""
@@ -343,10 +354,13 @@ def write_table(workdir, table, rows, tasks=()):
                       else None) for s, k in cells] for name, row in rows.items()}
     legend = ", ".join(f"{k} {s} ({c})" for (s, k), c in zip(cells, colours))
   png = f"table{table}.png"
-  charts.write_grouped_bar_chart(os.path.join(workdir, png), groups)
+  names = ([suites.TASK_LABELS.get(t, t) for t in tasks] if table == 2
+           else [f"{k} {s}" for s, k in (CELLS if table == 1 else CELLS[:2])])
+  charts.write_grouped_bar_chart(os.path.join(workdir, png), groups, labels=True, legend=names,
+                                 marks={name: paper_cells(table, name, tasks) for name in rows})
   text = (f"# Table {table}: task completion (%, mean +- s.e.)\n\n{md}\n\n"
           f"![one group of bars per row, in table order]({png})\n\nBars: {legend}; a grey stub "
-          "is a row not run yet.\n")
+          "is a row not run yet, a black tick the paper's number.\n")
   atomic.write_bytes(os.path.join(workdir, f"table{table}.md"), text.encode())
   atomic.write_json(os.path.join(workdir, f"table{table}.json"),
                     {name: row for name, row in rows.items()}, allow_nan=False)

@@ -1,8 +1,10 @@
-"""Small charts as PNG images, drawn with numpy (no plotting library, no fonts).
+"""Small charts as PNG images, drawn with numpy (no plotting library, no font files).
 
 `line_chart_png` draws success rates against a shared x axis (e.g. training
 time), one polyline per series; the Markdown beside the PNG names the series and
 gives the numbers, so nothing needs to be read off the picture exactly.
+`grouped_bar_chart` draws one group of bars per table row, with `labels` (the rows'
+names under their groups, percent ticks and a legend) in PIL's built-in bitmap font.
 """
 from __future__ import annotations
 
@@ -81,29 +83,80 @@ def write_line_chart(path: str, x, series, **kwargs) -> np.ndarray:
 
 
 def grouped_bar_chart(groups: Mapping[str, Sequence[float]], *, height: int = 200, bar: int = 10,
-                      gap: int = 14, margin: int = 16) -> np.ndarray:
+                      gap: int = 14, margin: int = 16, labels: bool = False,
+                      legend: Sequence[str] = (),
+                      marks: Mapping[str, Sequence[float | None]] | None = None) -> np.ndarray:
   """uint8[H, W, 3]: one group of bars per entry (values in [0, 1], None drawn as a grey stub),
   bar i of every group coloured `COLOURS[i]`, groups left to right in order; grey grid lines
-  every 0.25."""
+  every 0.25. With `labels`, each group's name is written under it (wrapped), the grid lines
+  are marked 0-100% on the left, and `legend` names bar i beside a swatch of its colour on top.
+  `marks` (the same keys and counts, e.g. the paper's numbers) draws a black tick across bar i
+  at its mark, where the mark is not None."""
   sizes = {len(v) for v in groups.values()}
   if len(sizes) != 1 or not groups:
     raise ValueError(f"groups have {sorted(sizes)} bars each; expected one common non-zero count")
   n = sizes.pop()
-  width = 2 * margin + len(groups) * (n * bar + gap) - gap
-  img = np.full((height + 2 * margin, width, 3), 255, np.uint8)
-  py = lambda v: margin + int(round((1.0 - float(np.clip(v, 0.0, 1.0))) * (height - 1)))
+  if legend and len(legend) != n:
+    raise ValueError(f"legend has {len(legend)} names for {n} bars a group")
+  marks = marks or {}
+  bad = [k for k, v in marks.items() if k not in groups or len(v) != n]
+  if bad:
+    raise ValueError(f"marks {bad}: expected a key of groups with {n} values each")
+  if labels:
+    gap = max(gap, 8 * 6 + 6 - n * bar)           # room for about 8 characters under a group
+  left = margin + (30 if labels else 0)            # the tick labels
+  top = margin + (14 if labels and legend else 0)  # the legend line
+  lines = max(len(_wrap(name, gap + n * bar)) for name in groups) if labels else 0
+  below = lines * 11 + 4 if labels else 0          # the groups' names, wrapped
+  width = left + margin + len(groups) * (n * bar + gap) - gap
+  if labels:
+    width = max(width, left + margin + sum(23 + 6 * len(name) for name in legend))
+  img = np.full((height + top + margin + below, width, 3), 255, np.uint8)
+  py = lambda v: top + int(round((1.0 - float(np.clip(v, 0.0, 1.0))) * (height - 1)))
   for k in range(5):
-    img[py(k / 4), :] = (210, 210, 210)
-  for g, values in enumerate(groups.values()):
-    x0 = margin + g * (n * bar + gap)
+    img[py(k / 4), left:] = (210, 210, 210)
+  for g, (name, values) in enumerate(groups.items()):
+    x0 = left + g * (n * bar + gap)
     for i, v in enumerate(values):
       xs = slice(x0 + i * bar, x0 + (i + 1) * bar - 1)
       if v is None:
-        img[margin + height - 4:margin + height, xs] = (170, 170, 170)
+        img[top + height - 4:top + height, xs] = (170, 170, 170)
       else:
-        img[py(v):margin + height, xs] = COLOURS[i % len(COLOURS)]
-  img[margin + height - 1, :] = 0
+        img[py(v):top + height, xs] = COLOURS[i % len(COLOURS)]
+      mark = marks.get(name, [None] * n)[i]
+      if mark is not None:
+        y = py(mark)
+        img[max(y - 1, 0):y + 1, x0 + i * bar - 1:x0 + (i + 1) * bar] = 0
+  img[top + height - 1, left:] = 0
+  if labels:
+    img = _label_bars(img, groups, legend, left=left, top=top, height=height, py=py,
+                      group_width=n * bar + gap)
   return img
+
+
+def _wrap(name, group_width):
+  """A group's name in lines of PIL's 6-pixel characters that fit under its group (4 at most)."""
+  import textwrap
+  return textwrap.wrap(str(name).replace("_", " "), max(4, (group_width - 4) // 6))[:4]
+
+
+def _label_bars(img, groups, legend, *, left, top, height, py, group_width):
+  from PIL import Image, ImageDraw, ImageFont
+  font = ImageFont.load_default()
+  pil = Image.fromarray(img)
+  draw = ImageDraw.Draw(pil)
+  for k in range(5):
+    draw.text((2, py(k / 4) - 5), f"{25 * k}%", fill=(90, 90, 90), font=font)
+  for g, name in enumerate(groups):
+    for j, line in enumerate(_wrap(name, group_width)):
+      draw.text((left + g * group_width, top + height + 3 + 11 * j), line, fill=(0, 0, 0),
+                font=font)
+  x = left
+  for i, name in enumerate(legend):
+    draw.rectangle((x, 3, x + 8, 11), fill=COLOURS[i % len(COLOURS)])
+    draw.text((x + 11, 2), name, fill=(0, 0, 0), font=font)
+    x += 23 + 6 * len(name)
+  return np.asarray(pil)
 
 
 def write_grouped_bar_chart(path: str, groups, **kwargs) -> np.ndarray:
