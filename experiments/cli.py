@@ -4,7 +4,7 @@ Bad input raises ValueError / FileNotFoundError (and a held lock LockHeldError)
 naming the value; a user needs that sentence, not the stack. `--debug`
 anywhere on the command line is removed before `main` parses its arguments and
 lets the exception propagate. On the CPU backend the environments' batched Cholesky solves
-are lowered to XLA's own ops first (`unipi_jax.envs.cpu_linalg`: jaxlib's LAPACK kernels can
+are lowered to XLA's own ops first (`unipi_jax.cpu_linalg`: jaxlib's LAPACK kernels can
 deadlock at large batches on few cores).
 
 The config helpers load ml_collections config files and their `--config.KEY=VALUE`
@@ -25,7 +25,7 @@ USER_ERRORS = (ValueError, FileNotFoundError, NotADirectoryError, LockHeldError)
 
 def run_main(main, prog=None):
   """Calls `main()`; a user error becomes `prog: error: <one line>` on stderr and exit 2."""
-  from unipi_jax.envs.cpu_linalg import use_xla_linalg_on_cpu
+  from unipi_jax.cpu_linalg import use_xla_linalg_on_cpu
   use_xla_linalg_on_cpu()
   debug = "--debug" in sys.argv[1:]
   if debug:

@@ -19,7 +19,7 @@ jax.config.update("jax_compilation_cache_dir", os.environ.get(
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 # the linear-algebra lowerings the command-line entry points use (experiments.cli.run_main)
-from unipi_jax.envs.cpu_linalg import use_xla_linalg_on_cpu  # noqa: E402
+from unipi_jax.cpu_linalg import use_xla_linalg_on_cpu  # noqa: E402
 
 use_xla_linalg_on_cpu()
 

@@ -1,4 +1,4 @@
-"""unipi_jax.envs.cpu_linalg: MJX's Cholesky solves lower to XLA's own ops on the CPU, and agree
+"""unipi_jax.cpu_linalg: MJX's Cholesky solves lower to XLA's own ops on the CPU, and agree
 with NumPy. (tests/conftest.py applies it for the whole suite, as the commands do.)"""
 import jax
 import jax.numpy as jnp
@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from unipi_jax.envs.cpu_linalg import use_xla_linalg_on_cpu
+from unipi_jax.cpu_linalg import use_xla_linalg_on_cpu
 
 
 def _spd(batch, n, seed=0):

@@ -40,7 +40,7 @@ def use_xla_linalg_on_cpu() -> bool:
                (linalg.triangular_solve_p, linalg._triangular_solve_lowering))
     except (ImportError, AttributeError) as e:
       import jax
-      warnings.warn(f"unipi_jax.envs.cpu_linalg: JAX {jax.__version__} has no {e}; batched "
+      warnings.warn(f"unipi_jax.cpu_linalg: JAX {jax.__version__} has no {e}; batched "
                     "Cholesky solves on the CPU keep jaxlib's LAPACK kernels, which can "
                     "deadlock at large batches on few cores", RuntimeWarning, stacklevel=2)
       return False
