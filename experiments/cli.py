@@ -3,9 +3,9 @@
 Bad input raises ValueError / FileNotFoundError (and a held lock LockHeldError)
 naming the value; a user needs that sentence, not the stack. `--debug`
 anywhere on the command line is removed before `main` parses its arguments and
-lets the exception propagate. On the CPU backend the environments' batched Cholesky solves
-are lowered to XLA's own ops first (`unipi_jax.cpu_linalg`: jaxlib's LAPACK kernels can
-deadlock at large batches on few cores).
+lets the exception propagate. First, on the CPU backend, batched Cholesky solves large enough
+for jaxlib to split them over its thread pool are lowered to XLA's own ops (`unipi_jax.cpu_linalg`:
+jaxlib's LAPACK kernels can deadlock there on few cores).
 
 The config helpers load ml_collections config files and their `--config.KEY=VALUE`
 overrides, the one way every command reads a config (experiments/train.py and
