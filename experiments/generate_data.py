@@ -16,11 +16,12 @@ import argparse
 import json
 import os
 import sys
+import time
 
 import numpy as np
 
 from experiments.cli import run_main
-from unipi_jax.data import dataset, generate, mixed, preview
+from unipi_jax.data import dataset, generate, mixed, preview, writer
 
 
 def parse_args(argv):
@@ -47,6 +48,9 @@ def parse_args(argv):
   p.add_argument("--no_compress", action="store_true", help="store shards uncompressed (np.savez)")
   p.add_argument("--frame_stride", type=int, default=1,
                  help="store every k-th frame (4 keeps the 20- and 10-frame levels; actions stay per step)")
+  p.add_argument("--writers", type=int, default=writer.DEFAULT_WRITERS,
+                 help="threads compressing and writing shards while the next is generated "
+                      "(0: one after another)")
   p.add_argument("--no_progress", action="store_true")
   return p.parse_args(argv)
 
@@ -84,8 +88,12 @@ def main(argv=None):
   spec = args.suite or args.task or "paint_place"
   common = dict(batch_size=args.batch, episodes_per_shard=args.episodes_per_shard,
                 overwrite=args.overwrite, progress=not args.no_progress,
-                compress=not args.no_compress, frame_stride=args.frame_stride)
+                compress=not args.no_compress, frame_stride=args.frame_stride,
+                writers=args.writers)
+  if args.writers < 0:
+    raise ValueError(f"--writers {args.writers}; expected >= 0 threads")
   resolution = generate.parse_resolution(args.resolution)
+  t0 = time.perf_counter()
   if args.suite or "," in spec:
     manifest = mixed.generate_mixed(spec, args.episodes, args.out, resolution, args.seed,
                                     split=args.split, vocab_tasks=args.vocab_tasks, **common)
@@ -95,8 +103,12 @@ def main(argv=None):
                        "(--task a,b or --suite); expected none for one task")
     manifest = generate.generate(spec, args.split or "seen", args.episodes, args.out, resolution,
                                  args.seed, **common)
+  seconds = time.perf_counter() - t0
   summary = {"out": args.out, "episodes": manifest["episodes"], "shards": manifest["num_shards"],
-             "success_rate": manifest.get("success_rate")}
+             "success_rate": manifest.get("success_rate"),
+             # this command's wall time (building the envs, compiling, generating, writing; a
+             # resumed or finished run counts only what it did)
+             "seconds": round(seconds, 2), "episodes_per_s": round(manifest["episodes"] / seconds, 1)}
   if manifest.get("tasks"):
     summary["tasks"] = {t: {"episodes": m["episodes"], "success_rate": m["success_rate"]}
                         for t, m in manifest["tasks"].items()}

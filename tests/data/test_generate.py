@@ -84,3 +84,25 @@ def test_an_env_without_an_oracle_is_refused_before_any_compile(tmp_path):
   with pytest.raises(ValueError, match="no scripted oracle"):
     env.oracle_action(None)
   assert not os.path.exists(tmp_path / "d")
+
+
+def test_a_batch_larger_than_a_shard_is_made_once():
+  calls = []
+
+  def batch_fn(key, idx, goals):     # episode i: every frame value i, every qpos i / 10
+    calls.append(int(idx[0]))
+    t = jnp.arange(9)
+    return {"frames": (idx[:, None, None] + 0 * t[None, :, None]).astype(jnp.uint8),
+            "qpos": (idx[:, None, None] / 10 + 0 * t[None, :, None]).astype(jnp.float32),
+            "goal": goals, "success": idx % 2 == 0}
+
+  goal_fn = lambda idx: np.stack([idx, -idx], 1).astype(np.int32)
+  eps = generate.BatchedEpisodes(batch_fn, None, goal_fn, batch_size=5, frame_stride=4)
+  got = [eps.take(s, 2) for s in (0, 2, 4, 6, 8)]          # shards of 2 from batches of 5
+  assert calls == [0, 5] and eps.batches == 2
+  frames = np.concatenate([g["frames"] for g in got])
+  assert frames.shape == (10, 3, 1)                          # 9 steps kept every 4th: 0, 4, 8
+  np.testing.assert_array_equal(frames[:, 0, 0], np.arange(10))
+  np.testing.assert_array_equal(np.concatenate([g["goal"] for g in got])[:, 1], -np.arange(10))
+  again = eps.take(3, 4)                                     # back before the held batch
+  assert calls == [0, 5, 3] and again["frames"][:, 0, 0].tolist() == [3, 4, 5, 6]

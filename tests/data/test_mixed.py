@@ -73,9 +73,11 @@ def test_training_inputs_read_it_and_the_tokenizer_covers_every_task(mixed_dir, 
 def test_resume_keeps_shards_and_a_different_request_is_refused(mixed_dir):
   path = os.path.join(mixed_dir, "tasks", "tiny_spin", "shard-00001.npz")
   mtime = os.path.getmtime(path)
-  generate_data.main(["--task", "tiny_turn,tiny_spin", "--vocab_tasks", "tiny_turn_test",
-                      "--episodes", "7", "--out", mixed_dir, *ARGS])
+  summary = generate_data.main(["--task", "tiny_turn,tiny_spin", "--vocab_tasks",
+                                "tiny_turn_test", "--episodes", "7", "--out", mixed_dir, *ARGS])
   assert os.path.getmtime(path) == mtime
+  assert summary["episodes"] == 7 and summary["seconds"] > 0
+  assert summary["episodes_per_s"] == pytest.approx(7 / summary["seconds"], rel=0.05, abs=0.1)
   with pytest.raises(ValueError, match="holds a different run"):
     generate_data.main(["--task", "tiny_turn,tiny_spin", "--episodes", "9", "--out", mixed_dir,
                         *ARGS])
@@ -170,3 +172,28 @@ def test_tasks_with_goals_of_different_sizes_share_one_dataset(tiny_tasks, tmp_p
       assert goal[2] == -1
     assert text == registry.make(task, height=12, width=16).instruction(goal[:size])
 
+
+
+@pytest.mark.slow
+def test_the_programs_compiled_at_once_make_the_episodes_one_task_makes(mixed_dir, tmp_path):
+  # the mixed dataset's tasks ran on programs compiled ahead of time, in threads; one task
+  # alone runs its jitted program, and its shards are written without threads
+  from unipi_jax.data import generate
+  alone = str(tmp_path / "turn")
+  generate.generate("tiny_turn", None, 4, alone, (12, 16), seed=0, batch_size=3,
+                    episodes_per_shard=2, progress=False, writers=0)
+  part = dataset.DemoDataset.open(os.path.join(mixed_dir, "tasks", "tiny_turn")).load()
+  one = dataset.DemoDataset.open(alone).load()
+  for k in ("frames", "actions", "qpos", "success", "episode"):
+    np.testing.assert_array_equal(part[k], one[k])
+  # a complete task needs no program; a task still to generate gets one of the batch's shape
+  envs = mixed.make_envs("tiny_turn,tiny_spin", (12, 16))
+  counts = mixed.task_episodes(7, list(envs))
+  assert mixed.compile_tasks(envs, counts, mixed_dir, 0, None, 3) == ({}, 0.0)
+  fns, seconds = mixed.compile_tasks({"tiny_spin": envs["tiny_spin"]}, {"tiny_spin": 2},
+                                     str(tmp_path / "fresh"), 0, None, 3)
+  assert list(fns) == ["tiny_spin"] and seconds > 0
+  import jax
+  out = fns["tiny_spin"](jax.random.key(0), np.arange(2, dtype=np.int32),
+                         envs["tiny_spin"].demo_goals(0, np.arange(2)))
+  assert out["frames"].shape == (2, 81, 12, 16, 3)

@@ -165,3 +165,43 @@ def test_a_second_writer_of_a_dataset_is_refused(tmp_path):
       _write(tmp_path)
   assert not (tmp_path / store.MANIFEST).exists()
   _write(tmp_path)                                   # released: the writer goes ahead
+
+
+def test_threaded_writes_equal_one_after_another(tmp_path):
+  one = _write(tmp_path / "one", episodes=11, per_shard=2, writers=0)
+  many = _write(tmp_path / "many", episodes=11, per_shard=2, writers=3)
+  assert many["complete"] and many["num_shards"] == one["num_shards"] == 6
+  assert [e["episodes"] for e in many["shards"]] == [2, 2, 2, 2, 2, 1]
+  assert [e["successes"] for e in many["shards"]] == [e["successes"] for e in one["shards"]]
+  assert many["success_rate"] == one["success_rate"] == 6 / 11
+  a = dataset.DemoDataset.open(str(tmp_path / "one")).load()
+  b = dataset.DemoDataset.open(str(tmp_path / "many")).load()
+  assert sorted(a) == sorted(b)
+  for k in a:
+    np.testing.assert_array_equal(a[k], b[k])
+  with pytest.raises(ValueError, match=r"writers=-1; expected an int >= 0"):
+    _write(tmp_path / "bad", writers=-1)
+
+
+def test_a_failed_shard_write_keeps_the_shards_written_beside_it(tmp_path, monkeypatch):
+  real = store.write_shard
+
+  def disk_full_at_1(directory, index, arrays, compress=True):
+    if index == 1:
+      raise OSError("No space left on device")
+    return real(directory, index, arrays, compress)
+
+  monkeypatch.setattr(store, "write_shard", disk_full_at_1)
+  with pytest.raises(OSError, match="No space left"):
+    _write(tmp_path, episodes=7, per_shard=2, writers=2)
+  m = json.loads((tmp_path / "manifest.json").read_text())
+  assert not m["complete"] and m["shards"][0] is not None and m["shards"][1] is None
+  assert not (tmp_path / "shard-00001.npz").exists()
+  written = [i for i, e in enumerate(m["shards"]) if e is not None]
+  monkeypatch.setattr(store, "write_shard", real)
+  calls = []
+  _write(tmp_path, lambda i, n: (calls.append(i), _synthetic_shard(i, n))[1], episodes=7,
+         per_shard=2, writers=2)
+  assert calls == [i for i in range(4) if i not in written] and 1 in calls
+  data = dataset.DemoDataset.open(str(tmp_path)).load()
+  np.testing.assert_array_equal(data["seed"], [0, 1, 100, 101, 200, 201, 300])

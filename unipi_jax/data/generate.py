@@ -4,8 +4,11 @@ Episode ``i`` of a dataset with seed ``s`` always uses the key
 ``fold_in(key(s), i)``, whatever the batch size or shard it falls in, so a
 resumed or re-batched run writes identical episodes.
 """
+import concurrent.futures
 import dataclasses
 import functools
+import os
+import time
 
 import jax
 import jax.numpy as jnp
@@ -147,12 +150,78 @@ def make_env(env_name, split, resolution, **overrides):
   return registry.make(env_name, height=h, width=w, **overrides)
 
 
-def host_batch(batch_fn, key, goal_fn, start, count, batch_size):
-  """Episodes ``start .. start+count-1`` as numpy arrays, in batches of ``batch_size``."""
+@functools.partial(jax.jit, static_argnums=1)
+def stride_frames(out, frame_stride):
+  """A batch's frames and qpos kept every ``frame_stride``-th step, on the device (so that
+  only the stored frames cross to the host)."""
+  return dict(out, frames=out["frames"][:, ::frame_stride], qpos=out["qpos"][:, ::frame_stride])
+
+
+def compile_batch_fn(env, length, batch_size, goals):
+  """``make_batch_fn(env, length)`` compiled ahead of time for batches of ``batch_size`` with
+  goals like ``goals`` int[batch_size, G] (the shapes `host_batch` calls it with). XLA's
+  compilation releases Python's lock, so several tasks' programs compile at once in threads
+  (`compile_batch_fns`)."""
+  goals = np.asarray(goals, np.int32)
+  if goals.ndim != 2 or goals.shape[0] != batch_size:
+    raise ValueError(f"goals of shape {goals.shape}; expected [{batch_size}, goal_size]")
+  return make_batch_fn(env, length).lower(
+      jax.random.key(0), jnp.zeros((batch_size,), jnp.int32), jnp.asarray(goals)).compile()
+
+
+def compile_batch_fns(jobs, threads=None):
+  """{name: compiled batch fn} of ``jobs`` {name: (env, length, batch_size, goals)}
+  (`compile_batch_fn`), compiled in up to ``threads`` threads at once (default: one per job,
+  at most the CPU count); returns (fns, seconds)."""
+  t0 = time.perf_counter()
+  if not jobs:
+    return {}, 0.0
+  threads = threads or min(len(jobs), os.cpu_count() or 1)
+  with concurrent.futures.ThreadPoolExecutor(max_workers=threads) as pool:
+    futures = {name: pool.submit(compile_batch_fn, *job) for name, job in jobs.items()}
+    fns = {name: f.result() for name, f in futures.items()}
+  return fns, time.perf_counter() - t0
+
+
+class BatchedEpisodes:
+  """Episodes by index range, generated in whole batches of ``batch_size`` (`host_batch`):
+  a batch larger than a shard serves the next shards from its surplus instead of being
+  made again (episode i depends on i alone, so any batching gives the same episodes).
+  Holds one batch on the host."""
+
+  def __init__(self, batch_fn, key, goal_fn, batch_size, frame_stride=1):
+    self._args = (batch_fn, key, goal_fn)
+    self.batch_size, self.frame_stride = int(batch_size), int(frame_stride)
+    self._lo, self._arrays = 0, None
+    self.batches = 0                       # batches run so far
+
+  def take(self, start, count):
+    """Episodes ``start .. start+count-1`` as numpy arrays."""
+    parts, pos, end = [], start, start + count
+    while pos < end:
+      held = 0 if self._arrays is None else len(self._arrays["goal"])
+      if not self._lo <= pos < self._lo + held:
+        self._lo = pos
+        self._arrays = host_batch(*self._args, pos, self.batch_size, self.batch_size,
+                                  self.frame_stride)
+        self.batches += 1
+        held = self.batch_size
+      stop = min(end, self._lo + held)
+      parts.append({k: v[pos - self._lo:stop - self._lo] for k, v in self._arrays.items()})
+      pos = stop
+    if len(parts) == 1:
+      return parts[0]
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def host_batch(batch_fn, key, goal_fn, start, count, batch_size, frame_stride=1):
+  """Episodes ``start .. start+count-1`` as numpy arrays, in batches of ``batch_size``; with
+  ``frame_stride`` > 1 their frames and qpos every ``frame_stride``-th step (`stride_frames`)."""
   parts = []
   for s in range(start, start + count, batch_size):
     idx = np.arange(s, s + batch_size, dtype=np.int32)  # the last batch is padded, then cut
-    out = jax.device_get(batch_fn(key, jnp.asarray(idx), jnp.asarray(goal_fn(idx))))
+    out = batch_fn(key, jnp.asarray(idx), jnp.asarray(goal_fn(idx)))
+    out = jax.device_get(stride_frames(out, frame_stride) if frame_stride > 1 else out)
     n = min(batch_size, start + count - s)
     parts.append({k: np.asarray(v)[:n] for k, v in out.items()})
   return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
@@ -183,7 +252,7 @@ def to_shard(arrays, seed, start, frame_stride=1, *, instruction, width=64, task
 
 def generate(env_name, split, episodes, out_dir, resolution=(48, 64), seed=0, *, batch_size=64,
              episodes_per_shard=1024, overwrite=False, progress=True, compress=True, frame_stride=1,
-             **overrides):
+             writers=writer.DEFAULT_WRITERS, **overrides):
   """Generates ``episodes`` oracle demos of ``split`` into ``out_dir`` (resumable).
 
   ``frame_stride`` > 1 stores only frames/qpos 0, k, 2k, ... (actions stay per step), e.g. 4
@@ -193,7 +262,8 @@ def generate(env_name, split, episodes, out_dir, resolution=(48, 64), seed=0, *,
   env = make_env(env_name, split, resolution, **overrides)
   return write_episodes(env, env_name, split, episodes, out_dir, seed, batch_size=batch_size,
                         episodes_per_shard=episodes_per_shard, overwrite=overwrite,
-                        progress=progress, compress=compress, frame_stride=frame_stride)
+                        progress=progress, compress=compress, frame_stride=frame_stride,
+                        writers=writers)
 
 
 def _demo_length_and_split(env, split, frame_stride):
@@ -232,13 +302,17 @@ def predicted_episodes(env, split, episodes, seed=0, *, frame_stride=1):
 
 def write_episodes(env, env_name, split, episodes, out_dir, seed=0, *, batch_size=64,
                    episodes_per_shard=1024, overwrite=False, progress=True, compress=True,
-                   frame_stride=1, task=None, width=None, goal_width=None):
+                   frame_stride=1, task=None, width=None, goal_width=None, batch_fn=None,
+                   writers=writer.DEFAULT_WRITERS):
   """``generate`` for an already built env (its compiled batch function is reused).
 
   ``split`` None draws from ``env.config.split``. ``task`` (a mixed dataset's part) stores the
   task name in every episode; ``width`` fixes the instruction strings' '<U' width (default
   `instruction_width([env])`); ``goal_width`` pads the stored goals with -1 to that many
-  columns (recorded with the env's own ``goal_size`` in the manifest's config).
+  columns (recorded with the env's own ``goal_size`` in the manifest's config). ``batch_fn``:
+  the env's batch function already compiled (`compile_batch_fn` at ``min(batch_size,
+  episodes)``). ``writers`` threads compress and write shards while the next is generated
+  (`writer.write_dataset`).
   """
   length, split = _demo_length_and_split(env, split, frame_stride)
   if batch_size < 1:
@@ -247,7 +321,7 @@ def write_episodes(env, env_name, split, episodes, out_dir, seed=0, *, batch_siz
   goal_fn = demo_goal_fn(env, seed, split)
   env.check_goals(goal_fn(np.arange(batch_size)))   # a task's bad goals fail before the compile
   width = instruction_width([env]) if width is None else width
-  batch_fn = make_batch_fn(env, length)
+  batch_fn = make_batch_fn(env, length) if batch_fn is None else batch_fn
   key = jax.random.key(seed)
   config = {"seed": seed, "env_config": _jsonable(dataclasses.asdict(env.config)),
             "episode_length": length, "compress": compress, "frame_stride": frame_stride}
@@ -258,15 +332,18 @@ def write_episodes(env, env_name, split, episodes, out_dir, seed=0, *, batch_siz
   if goal_width is not None:
     config.update(goal_width=int(goal_width), goal_size=int(env.goal_size))
 
+  batches = BatchedEpisodes(batch_fn, key, goal_fn, batch_size, frame_stride)
+
   def make_shard(index, n):
     start = index * episodes_per_shard
-    return to_shard(host_batch(batch_fn, key, goal_fn, start, n, batch_size), seed, start,
-                    frame_stride, instruction=env.instruction, width=width, task=task,
-                    goal_width=goal_width)
+    arrays = batches.take(start, n)
+    return to_shard(arrays, seed, start, 1, instruction=env.instruction, width=width, task=task,
+                    goal_width=goal_width)        # strided on the device already
 
   return writer.write_dataset(out_dir, make_shard, env=env_name, split=split, config=config,
                               episodes=episodes, episodes_per_shard=episodes_per_shard,
-                              split_info=env.split_info(), overwrite=overwrite, progress=progress)
+                              split_info=env.split_info(), overwrite=overwrite, progress=progress,
+                              writers=writers)
 
 
 def _jsonable(d):

@@ -82,13 +82,32 @@ def _task_summary(name, m):
           "num_shards": m["num_shards"], "goal_size": m["config"].get("goal_size")}
 
 
+def compile_tasks(envs, counts, out_dir, seed, split, batch_size, overwrite=False):
+  """The batch programs of the tasks still to generate (a task whose dataset under
+  `out_dir` is complete needs none), compiled at once in threads
+  (`generate.compile_batch_fns`): ({task: compiled fn}, seconds)."""
+  jobs = {}
+  for t, env in envs.items():
+    part = os.path.join(out_dir, TASKS_DIR, t)
+    if not overwrite and os.path.exists(os.path.join(part, store.MANIFEST)):
+      if store.read_json(os.path.join(part, store.MANIFEST)).get("complete"):
+        continue
+    bs = min(batch_size, counts[t])
+    goals = generate.demo_goal_fn(env, seed, split)(np.arange(bs, dtype=np.int32))
+    env.check_goals(goals)               # a task's bad goals fail before any compile
+    jobs[t] = (env, env.config.episode_length, bs, goals)
+  return generate.compile_batch_fns(jobs)
+
+
 def write_mixed(envs, episodes, out_dir, seed=0, *, split=None, batch_size=64,
                 episodes_per_shard=1024, overwrite=False, progress=True, compress=True,
-                frame_stride=1, extra_vocabulary=()):
+                frame_stride=1, extra_vocabulary=(), writers=writer.DEFAULT_WRITERS):
   """Writes `episodes` demos of the tasks `envs` ({task name: env}) into one dataset.
 
   Resumable (a rerun continues each task where it stopped) and atomic; `overwrite` starts
-  afresh. `split` None draws each task's goals from its config's split. Returns the
+  afresh. `split` None draws each task's goals from its config's split. The tasks' batch
+  programs compile at once, in threads, before any is run (`compile_tasks`); `writers`
+  threads write each task's shards while its next shard is generated. Returns the
   manifest (its "tasks" hold each task's episodes, oracle success rate and env config).
   """
   tasks = list(envs)
@@ -120,13 +139,17 @@ def write_mixed(envs, episodes, out_dir, seed=0, *, split=None, batch_size=64,
     start = store.new_manifest(env=MIXED, split=split or "default", config=config,
                                episodes=episodes, episodes_per_shard=episodes_per_shard, specs=None)
     atomic.write_json(path, start, sort_keys=True)
+    fns, seconds = compile_tasks(envs, counts, out_dir, seed, split, batch_size, overwrite)
+    if fns and progress:
+      print(f"[mixed] compiled the batch programs of {len(fns)} task(s) at once in "
+            f"{seconds:.1f} s", flush=True)
     parts = {}
     for t in tasks:
       parts[t] = generate.write_episodes(
           envs[t], t, split, counts[t], os.path.join(out_dir, TASKS_DIR, t), seed,
           batch_size=batch_size, episodes_per_shard=episodes_per_shard, overwrite=overwrite,
           progress=progress, compress=compress, frame_stride=frame_stride, task=t, width=width,
-          goal_width=goal_width)
+          goal_width=goal_width, batch_fn=fns.get(t), writers=writers)
     manifest = _combine(start, parts, vocab)
     atomic.write_json(os.path.join(out_dir, store.SPLIT),
                       {"tasks": {t: store.read_json(os.path.join(out_dir, TASKS_DIR, t, store.SPLIT))
