@@ -90,8 +90,6 @@ def main(argv=None):
                 overwrite=args.overwrite, progress=not args.no_progress,
                 compress=not args.no_compress, frame_stride=args.frame_stride,
                 writers=args.writers)
-  if args.writers < 0:
-    raise ValueError(f"--writers {args.writers}; expected >= 0 threads")
   resolution = generate.parse_resolution(args.resolution)
   t0 = time.perf_counter()
   if args.suite or "," in spec:

@@ -100,6 +100,9 @@ def test_bad_task_lists_are_clear_errors_before_anything_runs(tiny_tasks, tmp_pa
           "tiny_spin": registry.make("tiny_spin", height=12, width=16, episode_length=40)}
   with pytest.raises(ValueError, match="leaves none for task"):
     mixed.write_mixed(envs, 1, out)
+  with pytest.raises(ValueError, match=r"writers=-1; expected an int >= 0"):
+    generate_data.main(["--task", "tiny_turn,tiny_spin", "--episodes", "4", "--out", out,
+                        "--writers", "-1"])
   assert not os.path.exists(out)
   assert mixed.task_episodes(200000, suites.CLIPORT_TRAIN)[suites.CLIPORT_TRAIN[0]] == 18182
   assert sum(mixed.task_episodes(200000, suites.CLIPORT_TRAIN).values()) == 200000

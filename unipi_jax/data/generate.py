@@ -192,21 +192,18 @@ class BatchedEpisodes:
   def __init__(self, batch_fn, key, goal_fn, batch_size, frame_stride=1):
     self._args = (batch_fn, key, goal_fn)
     self.batch_size, self.frame_stride = int(batch_size), int(frame_stride)
-    self._lo, self._arrays = 0, None
+    self._lo, self._arrays = 0, None       # the held batch: episodes _lo .. _lo+batch_size-1
     self.batches = 0                       # batches run so far
 
   def take(self, start, count):
     """Episodes ``start .. start+count-1`` as numpy arrays."""
     parts, pos, end = [], start, start + count
     while pos < end:
-      held = 0 if self._arrays is None else len(self._arrays["goal"])
-      if not self._lo <= pos < self._lo + held:
+      if self._arrays is None or not self._lo <= pos < self._lo + self.batch_size:
         self._lo = pos
-        self._arrays = host_batch(*self._args, pos, self.batch_size, self.batch_size,
-                                  self.frame_stride)
+        self._arrays = host_batch(*self._args, pos, self.batch_size, self.frame_stride)
         self.batches += 1
-        held = self.batch_size
-      stop = min(end, self._lo + held)
+      stop = min(end, self._lo + self.batch_size)
       parts.append({k: v[pos - self._lo:stop - self._lo] for k, v in self._arrays.items()})
       pos = stop
     if len(parts) == 1:
@@ -214,17 +211,14 @@ class BatchedEpisodes:
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
-def host_batch(batch_fn, key, goal_fn, start, count, batch_size, frame_stride=1):
-  """Episodes ``start .. start+count-1`` as numpy arrays, in batches of ``batch_size``; with
-  ``frame_stride`` > 1 their frames and qpos every ``frame_stride``-th step (`stride_frames`)."""
-  parts = []
-  for s in range(start, start + count, batch_size):
-    idx = np.arange(s, s + batch_size, dtype=np.int32)  # the last batch is padded, then cut
-    out = batch_fn(key, jnp.asarray(idx), jnp.asarray(goal_fn(idx)))
-    out = jax.device_get(stride_frames(out, frame_stride) if frame_stride > 1 else out)
-    n = min(batch_size, start + count - s)
-    parts.append({k: np.asarray(v)[:n] for k, v in out.items()})
-  return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+def host_batch(batch_fn, key, goal_fn, start, batch_size, frame_stride=1):
+  """One batch, episodes ``start .. start+batch_size-1``, as numpy arrays; with
+  ``frame_stride`` > 1 their frames and qpos every ``frame_stride``-th step, strided on the
+  device (`stride_frames`)."""
+  idx = np.arange(start, start + batch_size, dtype=np.int32)
+  out = batch_fn(key, jnp.asarray(idx), jnp.asarray(goal_fn(idx)))
+  out = stride_frames(out, frame_stride) if frame_stride > 1 else out
+  return {k: np.asarray(v) for k, v in jax.device_get(out).items()}
 
 
 def to_shard(arrays, seed, start, frame_stride=1, *, instruction, width=64, task=None,
@@ -315,6 +309,7 @@ def write_episodes(env, env_name, split, episodes, out_dir, seed=0, *, batch_siz
   (`writer.write_dataset`).
   """
   length, split = _demo_length_and_split(env, split, frame_stride)
+  writer.check_writers(writers)
   if batch_size < 1:
     raise ValueError(f"batch_size must be >= 1, got {batch_size}")
   batch_size = min(batch_size, episodes)

@@ -113,6 +113,7 @@ def write_mixed(envs, episodes, out_dir, seed=0, *, split=None, batch_size=64,
   tasks = list(envs)
   if not tasks:
     raise ValueError("write_mixed: no tasks; expected at least one")
+  writer.check_writers(writers)          # before the tasks' programs compile
   counts = task_episodes(episodes, tasks)
   empty = [t for t, n in counts.items() if n < 1]
   if empty:

@@ -19,6 +19,12 @@ from unipi_jax.data import store
 DEFAULT_WRITERS = 4   # threads writing shards while the next shard is made
 
 
+def check_writers(writers):
+  """ValueError unless `writers` (threads writing shards) is an int >= 0."""
+  if isinstance(writers, bool) or not isinstance(writers, int) or writers < 0:
+    raise ValueError(f"writers={writers!r}; expected an int >= 0 (threads writing shards)")
+
+
 def run_differences(m, env, split, config, episodes, episodes_per_shard):
   """{key: (found, requested)} where manifest `m` differs from the requested run ({}: same)."""
   want = {"env": env, "split": split, "config": config, "episodes": episodes,
@@ -62,8 +68,7 @@ def write_dataset(out_dir, make_shard, *, env, split, config, episodes, episodes
   """
   if episodes < 1 or episodes_per_shard < 1:
     raise ValueError(f"episodes ({episodes}) and episodes_per_shard ({episodes_per_shard}) must be >= 1")
-  if not isinstance(writers, int) or writers < 0:
-    raise ValueError(f"writers={writers!r}; expected an int >= 0 (threads writing shards)")
+  check_writers(writers)
   with locks.DirLock(out_dir, "dataset being written"):
     return _write_locked(out_dir, make_shard, env=env, split=split, config=config,
                          episodes=episodes, episodes_per_shard=episodes_per_shard,
