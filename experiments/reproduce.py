@@ -668,6 +668,7 @@ def write_report(workdir, c, name, stages, seconds, results):
   atomic.write_bytes(os.path.join(workdir, REPORT_MD), md.encode())
   atomic.write_json(os.path.join(workdir, REPORT_JSON), {
       "config_name": name, "config": json.loads(c.to_json()), "stages": stages,
+      "device": jax.devices()[0].device_kind,   # the accelerator that evaluated it
       "seconds": seconds, "eval_compile_s_saved_by_cache": results["compile_s_saved_by_cache"],
       "results": {k: results[k] for k in ("table", "tasks", "settings", "episodes", "progress",
                                           "closed_loop") if k in results},

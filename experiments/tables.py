@@ -11,7 +11,9 @@ resumably: rerunning the command continues the rows that are not finished and
 re-uses the finished ones (a row is finished when its results.json was written by
 the same settings). `--rows` picks rows; `--time_budget S` gives each row S
 seconds (training stops at a checkpoint in time to evaluate; rerun to continue);
-`--parallel` trains the baseline rows at once, a process each, on the one accelerator.
+`--parallel` trains the baseline rows at once, a process each, on the one accelerator;
+`--report_only` writes the table from the rows the workdir holds, running nothing (rows
+made on other machines count once their files are unpacked into it).
 
 Table 1, the baselines (experiments/configs/baselines.py, `eval.baselines`):
 trained on the demos of WORKDIR/data (the main job's data stage with the same
@@ -209,6 +211,14 @@ def run_baseline_row(workdir, name, config_name, main, data_dir, time_budget=0.0
   return row
 
 
+def _main_job_row(workdir, table, name, config_name, overrides):
+  """(row dir, the row's overrides, settings) of main-job row `name`."""
+  overrides = tuple(overrides) + ABLATIONS[name]
+  main = reproduce.load_config(config_name, overrides)
+  settings = _row_settings(table, name, config_name, main, {"overrides": list(overrides)})
+  return os.path.join(workdir, f"table{table}", name), overrides, settings
+
+
 def run_main_job_row(workdir, table, name, config_name, time_budget=0.0, unipi=None,
                      overrides=(), evaluate_paused=False):
   """A main-job row (an ablation, or UniPi): `unipi`'s finished report when given for the
@@ -235,10 +245,7 @@ def run_main_job_row(workdir, table, name, config_name, time_budget=0.0, unipi=N
                          f"rows of config {config_name!r} use {want[key]!r} (the same fresh "
                          "scenes are needed)")
     return dict(_report_fields(report), source=path)   # "paused": where its budget stopped it
-  row_dir = os.path.join(workdir, f"table{table}", name)
-  overrides = tuple(overrides) + ABLATIONS[name]
-  main = reproduce.load_config(config_name, overrides)
-  settings = _row_settings(table, name, config_name, main, {"overrides": list(overrides)})
+  row_dir, overrides, settings = _main_job_row(workdir, table, name, config_name, overrides)
   _check_row_dir(row_dir, settings)
   done = _finished(row_dir, settings)
   if done:
@@ -255,14 +262,40 @@ def run_main_job_row(workdir, table, name, config_name, time_budget=0.0, unipi=N
   return row
 
 
+def recorded_row(workdir, table, name, config_name, main, data_dir, unipi=None, overrides=()):
+  """Row `name` as its workdir holds it, training and evaluating nothing (None where it is
+  not recorded for these settings). A main-job row's fields are read again from its
+  report.json (a paused row as evaluated where it stopped)."""
+  if name == "unipi" and unipi:
+    return run_main_job_row(workdir, table, name, config_name, unipi=unipi, overrides=overrides)
+  if table in (1, 2) and name != "unipi":
+    row_dir, _, settings = _baseline_row(workdir, name, config_name, main, data_dir, table)
+    _check_row_dir(row_dir, settings)
+    return _recorded(row_dir, settings)
+  row_dir, _, settings = _main_job_row(workdir, table, name, config_name, overrides)
+  _check_row_dir(row_dir, settings)
+  done = _recorded(row_dir, settings)
+  report_path = os.path.join(row_dir, reproduce.REPORT_JSON)
+  if done and os.path.exists(report_path):
+    with open(report_path) as f:
+      fields = _report_fields(json.load(f))
+    done = {**{k: v for k, v in done.items() if k != "paused"}, **fields}
+  return done
+
+
 def _report_fields(report):
-  """A main job's report.json -> the row's results: {"table"} or, multi-task, {"tasks"}, and
-  "paused" (the models' updates of their budgets) when the time budget stopped any of them."""
+  """A main job's report.json -> the row's results: {"table"} or, multi-task, {"tasks"};
+  "updates" (each trained model's updates), "device" (the accelerator that evaluated it,
+  where the report names it), and "paused" (the models' updates of their budgets) when the
+  time budget stopped any of them."""
   res = report["results"]
-  paused = ", ".join(f"{k} {v.get('steps')}/{v.get('num_steps')}"
-                     for k, v in report.get("stages", {}).items()
-                     if isinstance(v, dict) and not v.get("complete", True))
+  stages = {k: v for k, v in report.get("stages", {}).items() if isinstance(v, dict)}
+  paused = ", ".join(f"{k} {v.get('steps')}/{v.get('num_steps')}" for k, v in stages.items()
+                     if not v.get("complete", True))
+  updates = {k: int(v["steps"]) for k, v in stages.items() if "steps" in v and "num_steps" in v}
   out = {"paused": paused} if paused else {}
+  out.update({"updates": updates} if updates else {})
+  out.update({"device": report["device"]} if report.get("device") else {})
   if "tasks" in res:
     return {"tasks": {t: r["success"] for t, r in res["tasks"].items()}, **out}
   return {"table": res["table"], **out}
@@ -280,6 +313,12 @@ def _cell(table, split, kind):
 
 def _fmt(cell):
   return f"{cell['mean']:.1f} +- {cell['stderr']:.1f} (n={cell['episodes']})" if cell else "-"
+
+
+def _updates(row, model="planner"):
+  """A main-job row's updates of `model` ("-" where not recorded)."""
+  updates = (row or {}).get("updates")
+  return str(updates[model]) if isinstance(updates, dict) and model in updates else "-"
 
 
 def _paused(row):
@@ -317,13 +356,16 @@ def table_markdown(table, rows):
       ours = [_cell(row and row["table"], s, k) for s, k in CELLS]
       lines.append(f"| {label}, ours{_paused(row)} | " + " | ".join(_fmt(c) for c in ours) + " |")
     return "\n".join(lines)
+  cards = any((row or {}).get("device") for row in rows.values())   # reports since 2026-12-24
   lines = ["| row | Place seen, paper | Place seen, ours | Relation seen, paper | "
-           "Relation seen, ours |", "|---|---|---|---|---|"]
+           "Relation seen, ours | planner updates |" + (" card |" if cards else ""),
+           "|---" * (7 if cards else 6) + "|"]
   for name, row in rows.items():
     label, place, rel = PAPER_TABLE3[name]
     t = row and row["table"]
     lines.append(f"| {label}{_paused(row)} | {place:.1f} | {_fmt(_cell(t, 'seen', 'place'))} | "
-                 f"{rel:.1f} | {_fmt(_cell(t, 'seen', 'relation'))} |")
+                 f"{rel:.1f} | {_fmt(_cell(t, 'seen', 'relation'))} | {_updates(row)} |"
+                 + (f" {(row or {}).get('device') or '-'} |" if cards else ""))
   return "\n".join(lines)
 
 
@@ -417,7 +459,7 @@ def run_baseline_rows_at_once(workdir, table, names, config_name, main, data_dir
 
 
 def run(workdir, table, config_name="quick", rows="", unipi=None, data=None, time_budget=0.0,
-        overrides=(), parallel=False, evaluate_paused=False):
+        overrides=(), parallel=False, evaluate_paused=False, report_only=False):
   """Runs the missing rows of `table` into `workdir`; returns the table's markdown path.
 
   `overrides` (`--config.KEY=VALUE` of the main-job config) apply to every row. With
@@ -449,6 +491,13 @@ def run(workdir, table, config_name="quick", rows="", unipi=None, data=None, tim
         baseline_config(name, main, "")   # bad sizes fail here, before any data or compile
   os.makedirs(workdir, exist_ok=True)
   data_dir = data or os.path.join(workdir, workdir_lib.DATA)
+  if report_only:
+    out = {name: recorded_row(workdir, table, name, config_name, main, data_dir, unipi, overrides)
+           for name in picked}
+    path = write_table(workdir, table, out, tasks)
+    with open(path) as f:
+      print(f.read())
+    return path
   if table in (1, 2) and not data and any(n != "unipi" for n in picked):
     reproduce.stage_data(main, workdir)   # resumes / finds the dataset complete
   out, failed = {}, []
@@ -493,6 +542,9 @@ def main(argv=None):
   p.add_argument("--parallel", action="store_true",
                  help="train and evaluate the baseline rows at once, a process each, on the "
                       "one accelerator (logs: WORKDIR/table<N>/<row>.log)")
+  p.add_argument("--report_only", action="store_true",
+                 help="train and evaluate nothing: write the table from the rows WORKDIR holds "
+                      "(a row run elsewhere counts once its files are unpacked there)")
   p.add_argument("--no_compile_cache", action="store_true",
                  help="do not keep XLA compilations in WORKDIR/.jax_cache (shared by the rows: "
                       "programs two rows have in common compile once)")
@@ -500,10 +552,13 @@ def main(argv=None):
   bad = [r for r in rest if not r.startswith("--config.")]
   if bad:
     p.error(f"unrecognized arguments: {' '.join(bad)}")
-  if not a.no_compile_cache:
+  if a.report_only and (a.time_budget or a.parallel or a.evaluate_paused):
+    p.error("--report_only trains nothing: --time_budget, --parallel and --evaluate_paused do "
+            "not apply")
+  if not a.no_compile_cache and not a.report_only:
     cli.use_compile_cache(os.path.join(a.workdir, cli.WORKDIR_CACHE))
   return run(a.workdir, a.table, a.config, a.rows, a.unipi, a.data, a.time_budget, rest,
-             parallel=a.parallel, evaluate_paused=a.evaluate_paused)
+             parallel=a.parallel, evaluate_paused=a.evaluate_paused, report_only=a.report_only)
 
 
 if __name__ == "__main__":

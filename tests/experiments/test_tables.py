@@ -151,6 +151,7 @@ def test_no_hierarchy_ablation_trains_no_tsr(tmp_path):
   assert not os.path.exists(os.path.join(row_dir, "tsr"))
   report = json.load(open(os.path.join(row_dir, "report.json")))
   assert "tsr" not in report["stages"] and report["config"]["planner"]["video"]["num_frames"] == 20
+  assert report["device"] == "cpu"   # the accelerator that evaluated it, shown in the table
   res = json.load(open(os.path.join(row_dir, "eval_unipi", "results.json")))
   assert res["settings"]["tsr_sampling"] == "none" and res["settings"]["horizon"] == 20
   md = open(os.path.join(wd, "table3.md")).read()
@@ -222,8 +223,71 @@ def test_a_paused_main_job_row_says_how_far_its_models_got():
       "data": {"episodes": 8}, "idm": {"complete": True, "steps": 4000, "num_steps": 4000},
       "planner": {"complete": False, "steps": 2871, "num_steps": 8000}}}
   fields = tables._report_fields(report)
-  assert fields == {"table": {}, "paused": "planner 2871/8000"}
+  assert fields == {"table": {}, "paused": "planner 2871/8000",
+                    "updates": {"idm": 4000, "planner": 2871}}
   md = tables.table_markdown(1, {"unipi": fields})
   assert "| UniPi, ours (paused at planner 2871/8000) | - | - | - | - |" in md
+  md = tables.table_markdown(3, {"unipi": fields, "no_hierarchy": None})
+  assert "| UniPi (all three) (paused at planner 2871/8000) | 59.1 | - | 53.2 | - | 2871 |" in md
+  assert "card" not in md   # no report named its accelerator
   del report["stages"]["planner"]
-  assert tables._report_fields(report) == {"table": {}}
+  assert tables._report_fields(report) == {"table": {}, "updates": {"idm": 4000}}
+  report["device"] = "NVIDIA H100 80GB HBM3"
+  md = tables.table_markdown(3, {"unipi": tables._report_fields(report), "no_hierarchy": None})
+  assert "| planner updates | card |" in md and "| - | NVIDIA H100 80GB HBM3 |" in md
+  assert "| frame condition + consistency, no temporal hierarchy | 53.2 | - | 39.4 | - | - | - |" in md
+
+
+def _cell(successes, episodes):
+  return {"successes": successes, "episodes": episodes, "mean": 100 * successes / episodes,
+          "stderr": 1.0}
+
+
+def test_report_only_writes_the_table_from_the_rows_the_workdir_holds(tmp_path, monkeypatch):
+  """--report_only: rows recorded in the workdir (here one finished, one paused, as unpacked
+  from other machines) make the table, a main-job row's fields read again from its report.json;
+  a missing row is "-"; nothing trains, evaluates or compiles, and no data is made."""
+  from experiments import reproduce
+
+  def refuse(*a, **k):
+    raise AssertionError("report_only ran something")
+
+  monkeypatch.setattr(reproduce, "run", refuse)
+  monkeypatch.setattr(reproduce, "stage_data", refuse)
+  monkeypatch.setattr(tables, "train_and_evaluate", refuse)
+  monkeypatch.setattr(tables, "_evaluate_row", refuse)
+  wd = str(tmp_path)
+  table = {"seen": {"place": _cell(5, 10), "relation": _cell(3, 10)},
+           "novel": {"place": _cell(4, 10), "relation": _cell(2, 10)}}
+
+  def record(name, planner_steps, device=None):
+    overrides = tables.ABLATIONS[name]
+    settings = tables._row_settings(3, name, "quick", reproduce.load_config("quick", overrides),
+                                    {"overrides": list(overrides)})
+    row_dir = tmp_path / "table3" / name
+    row_dir.mkdir(parents=True)
+    (row_dir / "row.json").write_text(json.dumps({"settings": settings, "table": table}))
+    report = {"results": {"table": table}, "stages": {
+        "planner": {"steps": planner_steps, "num_steps": 10, "complete": planner_steps == 10}}}
+    if device:
+      report["device"] = device
+    (row_dir / "report.json").write_text(json.dumps(report))
+
+  record("no_consistency", 10, device="NVIDIA H200")
+  record("no_hierarchy", 7)
+  path = tables.run(wd, 3, "quick", report_only=True)
+  md = open(path).read()
+  assert ("| frame condition, no consistency | 52.4 | 50.0 +- 1.0 (n=10) | 34.7 | "
+          "30.0 +- 1.0 (n=10) | 10 | NVIDIA H200 |") in md
+  assert ("| frame condition + consistency, no temporal hierarchy (paused at planner 7/10) | "
+          "53.2 | 50.0 +- 1.0 (n=10) | 39.4 | 30.0 +- 1.0 (n=10) | 7 | - |") in md
+  assert "| no frame condition | 13.2 | - | 12.4 | - | - | - |" in md
+  assert json.load(open(os.path.join(wd, "table3.json")))["unipi"] is None
+  assert sorted(os.listdir(wd)) == ["table3", "table3.json", "table3.md", "table3.png"]
+  # a row of other settings in its folder is refused, as when the rows run
+  (tmp_path / "table3" / "no_hierarchy" / "row.json").write_text(json.dumps(
+      {"settings": {"table": 3, "row": "no_hierarchy", "config": "gpu"}}))
+  with pytest.raises(ValueError, match="holds row 'no_hierarchy' of table 3 \\(config 'gpu'\\)"):
+    tables.run(wd, 3, "quick", report_only=True)
+  with pytest.raises(SystemExit):
+    tables.main(["--table", "3", "--workdir", wd, "--report_only", "--time_budget", "5"])
