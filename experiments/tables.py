@@ -366,7 +366,27 @@ def table_markdown(table, rows):
     lines.append(f"| {label}{_paused(row)} | {place:.1f} | {_fmt(_cell(t, 'seen', 'place'))} | "
                  f"{rel:.1f} | {_fmt(_cell(t, 'seen', 'relation'))} | {_updates(row)} |"
                  + (f" {(row or {}).get('device') or '-'} |" if cards else ""))
-  return "\n".join(lines)
+  return "\n".join(lines + _unequal_training(rows))
+
+
+# Table 3's rows whose planners cost the same per update (no_hierarchy's 20-frame planner: twice)
+SAME_PLANNER = ("no_frame_condition", "no_consistency", "unipi")
+
+
+def _unequal_training(rows, tolerance=0.1):
+  """Note lines where Table 3's rows were not trained alike: rows of the same planner whose
+  planner updates differ by more than `tolerance`, or rows evaluated on different cards."""
+  notes = []
+  done = {n: int(_updates(rows[n])) for n in SAME_PLANNER if _updates(rows.get(n)) != "-"}
+  if done and max(done.values()) > (1 + tolerance) * min(done.values()):
+    notes.append("rows of the same planner made different numbers of planner updates ("
+                 + ", ".join(f"{n} {k}" for n, k in done.items()) + "): they are not "
+                 "compared at equal training")
+  cards = {n: r["device"] for n, r in rows.items() if r and r.get("device")}
+  if len(set(cards.values())) > 1:
+    notes.append("the rows ran on different cards ("
+                 + ", ".join(f"{n} {d}" for n, d in cards.items()) + ")")
+  return ["", *(f"Note: {n}." for n in notes)] if notes else []
 
 
 def paper_cells(table, name, tasks=()):

@@ -236,6 +236,30 @@ def test_a_paused_main_job_row_says_how_far_its_models_got():
   md = tables.table_markdown(3, {"unipi": tables._report_fields(report), "no_hierarchy": None})
   assert "| planner updates | card |" in md and "| - | NVIDIA H100 80GB HBM3 |" in md
   assert "| frame condition + consistency, no temporal hierarchy | 53.2 | - | 39.4 | - | - | - |" in md
+  assert "Note:" not in md
+
+
+def test_table3_says_when_its_rows_were_not_trained_alike():
+  """Rows of the same planner more than 10% apart in planner updates, or rows evaluated on
+  different cards, get a note under Table 3; no_hierarchy's planner (twice the cost of an
+  update) is left out of the updates check."""
+  def row(planner, device=None):
+    return {"table": {}, "updates": {"planner": planner, "idm": 4000},
+            **({"device": device} if device else {})}
+
+  alike = {"no_frame_condition": row(8000), "no_consistency": row(7400), "no_hierarchy": row(2407),
+           "unipi": row(7700)}
+  assert "Note:" not in tables.table_markdown(3, alike)
+  unlike = dict(alike, no_consistency=row(7599), unipi=row(5157))
+  md = tables.table_markdown(3, unlike)
+  assert md.endswith("\n\nNote: rows of the same planner made different numbers of planner updates "
+                     "(no_frame_condition 8000, no_consistency 7599, unipi 5157): they are not "
+                     "compared at equal training.")
+  md = tables.table_markdown(3, dict(alike, no_consistency=row(7400, "NVIDIA H200"),
+                                     unipi=row(7700, "NVIDIA H100 80GB HBM3")))
+  assert md.endswith("\n\nNote: the rows ran on different cards (no_consistency NVIDIA H200, unipi "
+                     "NVIDIA H100 80GB HBM3).")
+  assert "Note:" not in tables.table_markdown(3, dict(alike, unipi=None))
 
 
 def _cell(successes, episodes):
