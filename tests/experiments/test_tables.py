@@ -158,6 +158,23 @@ def test_no_hierarchy_ablation_trains_no_tsr(tmp_path):
   assert "| frame condition + consistency, no temporal hierarchy | 53.2 |" in md
 
 
+@pytest.mark.slow
+def test_frame_ablations_train_and_run_through_the_harness(tmp_path):
+  """no_frame_condition and no_consistency: main jobs whose planner and TSR see the observed
+  frame not at all, or at the first frame only; both are evaluated by the harness."""
+  wd = str(tmp_path)
+  tables.run(wd, 3, "quick", rows="no_frame_condition,no_consistency",
+             overrides=TINY + ["--config.planner.train.num_steps=2"])
+  rows = json.load(open(os.path.join(wd, "table3.json")))
+  for name, want in (("no_frame_condition", "none"), ("no_consistency", "first_only")):
+    report = json.load(open(os.path.join(wd, "table3", name, "report.json")))
+    for model in ("planner", "tsr"):
+      assert report["config"][model]["model"]["overrides"]["frame_condition"] == want
+    assert rows[name]["updates"]["planner"] == 2 and rows[name]["device"] == "cpu"
+    assert sum(rows[name]["table"][s][k]["episodes"] for s in ("seen", "novel")
+               for k in ("place", "relation")) == 4
+
+
 def test_unknown_rows_and_baselines_are_errors(tmp_path):
   with pytest.raises(ValueError, match="--rows gail: not rows of table 1"):
     tables.run(str(tmp_path), 1, "quick", rows="gail")
