@@ -315,10 +315,16 @@ def _fmt(cell):
   return f"{cell['mean']:.1f} +- {cell['stderr']:.1f} (n={cell['episodes']})" if cell else "-"
 
 
-def _updates(row, model="planner"):
-  """A main-job row's updates of `model` ("-" where not recorded)."""
+def _model_updates(row, model="planner"):
+  """A main-job row's updates of `model` (None where not recorded)."""
   updates = (row or {}).get("updates")
-  return str(updates[model]) if isinstance(updates, dict) and model in updates else "-"
+  return updates.get(model) if isinstance(updates, dict) else None
+
+
+def _updates(row, model="planner"):
+  """A main-job row's updates of `model` as a table cell ("-" where not recorded)."""
+  n = _model_updates(row, model)
+  return "-" if n is None else str(n)
 
 
 def _paused(row):
@@ -377,7 +383,8 @@ def _unequal_training(rows, tolerance=0.1):
   """Note lines where Table 3's rows were not trained alike: rows of the same planner whose
   planner updates differ by more than `tolerance`, or rows evaluated on different cards."""
   notes = []
-  done = {n: int(_updates(rows[n])) for n in SAME_PLANNER if _updates(rows.get(n)) != "-"}
+  done = {n: _model_updates(rows.get(n)) for n in SAME_PLANNER}
+  done = {n: k for n, k in done.items() if k is not None}
   if done and max(done.values()) > (1 + tolerance) * min(done.values()):
     notes.append("rows of the same planner made different numbers of planner updates ("
                  + ", ".join(f"{n} {k}" for n, k in done.items()) + "): they are not "
