@@ -213,15 +213,22 @@ def persistent_cache():
 
 def compile_order(c):
   """The models whose training programs the `train_compile` process compiles, in order (none
-  unless `parallel_train` and `train_precompile`, single-task jobs, and a persistent cache
-  to hand them over in)."""
-  if not (c.parallel_train and c.train_precompile) or multitask(c) or not persistent_cache():
+  unless `parallel_train` and `train_precompile`, and a persistent cache to hand them over
+  in)."""
+  if not (c.parallel_train and c.train_precompile) or not persistent_cache():
     return []
   return [k for k in COMPILE_ORDER if k in train_stages(c)]
 
 
 def predicted_data(c):
-  """The main job's demos as `generate.predicted_episodes` predicts them (single-task jobs)."""
+  """The main job's demos as `generate.predicted_episodes` predicts them (a multi-task job's
+  mixed dataset: `mixed.predicted_episodes`)."""
+  if multitask(c):
+    split = c.data.split or None
+    envs = mixed.make_envs(c.env, c.resolution, split)
+    return mixed.predicted_episodes(
+        envs, c.data.episodes, c.data.seed, split=split,
+        extra_vocabulary=mixed.vocab_tasks_vocabulary(eval_tasks(c), c.resolution))
   env = generate.make_env(c.env, c.data.split, c.resolution, **env_config(c))
   return generate.predicted_episodes(env, c.data.split or None, c.data.episodes, c.data.seed)
 
@@ -625,10 +632,16 @@ def stage_eval_compile(c, workdir, timeout_s=3600.0):
            if k != "idm"]
   _wait_for(need, timeout_s)
   t0 = time.perf_counter()
-  programs = [p for p in (eval_setup(c), closed_loop_setup(c)) if p is not None]
-  for options, args in programs:   # open loop first: the evaluation runs it first
-    policies.lower_workdir(workdir, options, **args).compile()
-  return _record(workdir, "eval_compile", {"compiled": True, "programs": len(programs),
+  if eval_tasks(c):   # a multi-task job: one program per test task, in the evaluation's order
+    options, args = eval_setup(c)
+    lowered = list(policies.lower_tasks(workdir, options, tasks=eval_tasks(c), **args).values())
+  else:
+    programs = [p for p in (eval_setup(c), closed_loop_setup(c)) if p is not None]
+    # open loop first: the evaluation runs it first
+    lowered = [policies.lower_workdir(workdir, options, **args) for options, args in programs]
+  for program in lowered:
+    program.compile()
+  return _record(workdir, "eval_compile", {"compiled": True, "programs": len(lowered),
                                            "seconds": time.perf_counter() - t0})
 
 
@@ -747,9 +760,6 @@ def check_multitask(c):
     if c.eval[key]:
       raise ValueError(f"eval.{key}={c.eval[key]!r}: the multi-task evaluation (eval.tasks="
                        f"{eval_tasks(c)!r}) has no {key}; expected it off")
-  if c.parallel_train and c.eval.precompile:
-    raise ValueError("eval.precompile=True with a multi-task main job: the per-task evaluation "
-                     "programs are not precompiled; expected eval.precompile=False")
   if c.data.episodes < len(train):
     raise ValueError(f"data.episodes={c.data.episodes} for {len(train)} training tasks; expected "
                      "at least one per task")

@@ -209,7 +209,8 @@ def _cliport(c):
   c.env_config = ml_collections.ConfigDict()
   c.data.split = ""               # each task's own split
   c.eval.tasks = "cliport_test"
-  c.eval.precompile = False       # one evaluation program per task, compiled at the eval stage
+  # with parallel_train (cliport_gpu), the training programs compile beside the data stage on
+  # the mixed dataset as predicted, then the evaluation's, one program per test task
   for kind in ("planner", "tsr"):
     c[kind].text.max_len, c[kind].text.vocab_size = 32, 1024   # object names are long
   return c

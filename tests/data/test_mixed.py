@@ -200,3 +200,29 @@ def test_the_programs_compiled_at_once_make_the_episodes_one_task_makes(mixed_di
   out = fns["tiny_spin"](jax.random.key(0), np.arange(2, dtype=np.int32),
                          envs["tiny_spin"].demo_goals(0, np.arange(2)))
   assert out["frames"].shape == (2, 81, 12, 16, 3)
+
+
+def test_predicted_episodes_are_what_training_reads(mixed_dir):
+  # the mixed dataset as predicted before it exists (no simulation): the shapes and dtypes
+  # the training inputs read, and the instructions in the order of the interleaved shards
+  envs = mixed.make_envs("tiny_turn,tiny_spin", "12x16")
+  got = mixed.predicted_episodes(envs, 7, 0, episodes_per_shard=2,
+                                 extra_vocabulary=mixed.vocab_tasks_vocabulary("tiny_turn_test",
+                                                                               "12x16"))
+  assert got["vocabulary"] == store.load_manifest(mixed_dir)["vocabulary"]
+  c = planner_config.get_config("tiny")
+  c.data.dir = mixed_dir
+  real, stride = inputs_lib.read_episodes(c)
+  assert stride == 1
+  assert list(got["instruction"]) == [str(s) for s in real["instruction"]]
+  for k in ("frames", "actions"):
+    assert (got[k].shape, got[k].dtype) == (real[k].shape, real[k].dtype), k
+  assert got["frames"].base is not None and got["frames"].strides[0] == 0   # no memory held
+  # one shard per task: task 0's episodes first; the instructions are each task's demo goals'
+  one = mixed.predicted_episodes(envs, 7, 0)
+  turn = [envs["tiny_turn"].instruction(g) for g in envs["tiny_turn"].demo_goals(0, np.arange(4))]
+  assert list(one["instruction"][:4]) == turn and one["frames"].shape[0] == 7
+  with pytest.raises(ValueError, match="episodes=1 leaves none for task"):
+    mixed.predicted_episodes(envs, 1, 0)
+  with pytest.raises(ValueError, match="episodes_per_shard=0"):
+    mixed.predicted_episodes(envs, 7, 0, episodes_per_shard=0)

@@ -76,3 +76,42 @@ def test_bad_table2_requests_are_errors(tiny_tasks, tmp_path):
   with pytest.raises(ValueError, match="--rows gail: not rows of table 2"):
     tables.run(str(tmp_path), 2, "cliport_quick", rows="gail")
   assert not os.listdir(tmp_path)
+
+
+def test_cliport_gpu_compiles_its_programs_ahead():
+  # the multi-task job compiles its training programs beside the data stage (on the mixed
+  # dataset as predicted) and its evaluation's, one per test task, beside the training
+  c = reproduce.load_config("cliport_gpu")
+  assert c.parallel_train and c.eval.precompile
+  assert reproduce.compile_order(c) == ["planner", "idm", "tsr"]
+
+
+@pytest.mark.slow
+def test_programs_compiled_ahead_are_those_the_multitask_job_runs(workdir, tmp_path):
+  from unipi_jax.eval import policies
+  from unipi_jax.training import inputs as inputs_lib, loop
+  row = os.path.join(workdir, "table2", "unipi")
+  c = reproduce.load_config("cliport_quick", TINY2)
+  # training: the mixed demos as predicted before they exist (the data dir then holds no
+  # vocabulary yet) lower to the programs trained on the real demos
+  predicted = reproduce.predicted_data(c)
+  real, _ = inputs_lib.read_episodes(reproduce.training_config(c, "planner", f"{row}/data"))
+  assert list(predicted["instruction"]) == [str(s) for s in real["instruction"]]
+  for kind in ("planner", "idm"):
+    ahead = loop.lower_programs(reproduce.training_config(c, kind, str(tmp_path)), predicted)
+    trained = loop.lower_programs(reproduce.training_config(c, kind, f"{row}/data"))
+    for name in ("init", "step"):
+      assert ahead[name].as_text() == trained[name].as_text(), (kind, name)
+  # evaluation: the per-task programs from parameter shapes are the evaluated ones
+  options, args = reproduce.eval_setup(c)
+  shapes = policies.lower_tasks(row, options, tasks=c.eval.tasks, abstract=True, **args)
+  restored = policies.lower_tasks(row, options, tasks=c.eval.tasks, abstract=False, **args)
+  assert list(shapes) == ["tiny_turn_test"]
+  assert shapes["tiny_turn_test"].as_text() == restored["tiny_turn_test"].as_text()
+  other = policies.lower_tasks(row, options, tasks=c.eval.tasks,
+                               **dict(args, batch_size=args["batch_size"] + 1))
+  assert other["tiny_turn_test"].as_text() != shapes["tiny_turn_test"].as_text()
+  record = reproduce.stage_eval_compile(c, row, timeout_s=5)
+  assert record["compiled"] is True and record["programs"] == 1
+  with pytest.raises(ValueError, match="replays the demos"):
+    policies.lower_tasks(row, options, tasks=c.eval.tasks, policy="replay")

@@ -281,17 +281,32 @@ def predicted_episodes(env, split, episodes, seed=0, *, frame_stride=1):
   demos are still being generated (the main job's `train_compile` stage).
   """
   length, split = _demo_length_and_split(env, split, frame_stride)
-  if episodes < 1:
-    raise ValueError(f"episodes={episodes}; expected >= 1")
-  goals = np.asarray(demo_goal_fn(env, seed, split)(np.arange(episodes, dtype=np.int32)))
+  goals = _predicted_goals(env, split, episodes, seed)
   one = jax.eval_shape(make_batch_fn(env, length), jax.random.key(seed),
                        jnp.zeros((1,), jnp.int32), jnp.asarray(goals[:1]))
   frames, actions = one["frames"], one["actions"]
   steps = (frames.shape[1] - 1) // frame_stride + 1          # frames[:, ::frame_stride]
-  zeros = lambda shape, dtype: np.broadcast_to(np.zeros((), dtype), shape)
-  return {"frames": zeros((episodes, steps) + frames.shape[2:], frames.dtype),
-          "actions": zeros((episodes,) + actions.shape[1:], actions.dtype),
+  return {"frames": broadcast_zeros((episodes, steps) + frames.shape[2:], frames.dtype),
+          "actions": broadcast_zeros((episodes,) + actions.shape[1:], actions.dtype),
           "instruction": np.array([env.instruction(g) for g in goals])}
+
+
+def broadcast_zeros(shape, dtype):
+  """A read-only zeros array of `shape` that holds no memory (a broadcast view)."""
+  return np.broadcast_to(np.zeros((), dtype), shape)
+
+
+def _predicted_goals(env, split, episodes, seed):
+  if episodes < 1:
+    raise ValueError(f"episodes={episodes}; expected >= 1")
+  return np.asarray(demo_goal_fn(env, seed, split)(np.arange(episodes, dtype=np.int32)))
+
+
+def predicted_instructions(env, split, episodes, seed=0):
+  """The instructions of `predicted_episodes` alone (nothing traced: a host function of the
+  seed and the episode index); `split` None is the env's own."""
+  _, split = _demo_length_and_split(env, split, 1)
+  return np.array([env.instruction(g) for g in _predicted_goals(env, split, episodes, seed)])
 
 
 def write_episodes(env, env_name, split, episodes, out_dir, seed=0, *, batch_size=64,

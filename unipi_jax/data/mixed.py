@@ -70,10 +70,55 @@ def generate_mixed(tasks, episodes, out_dir, resolution=(48, 64), seed=0, *, spl
   "vocabulary" without demos (built for their goal tables only).
   """
   envs = make_envs(tasks, resolution, split)
-  extra = [generate.make_env(t, None, resolution) for t in suites.resolve(vocab_tasks)] \
-      if vocab_tasks else []
-  return write_mixed(envs, episodes, out_dir, seed, split=split, extra_vocabulary=vocabulary(extra),
-                     **kwargs)
+  return write_mixed(envs, episodes, out_dir, seed, split=split,
+                     extra_vocabulary=vocab_tasks_vocabulary(vocab_tasks, resolution), **kwargs)
+
+
+def vocab_tasks_vocabulary(vocab_tasks, resolution):
+  """`vocabulary` of the tasks `vocab_tasks` (a suite or names; empty: []), built for their
+  goal tables only."""
+  if not vocab_tasks:
+    return []
+  return vocabulary([generate.make_env(t, None, resolution) for t in suites.resolve(vocab_tasks)])
+
+
+def predicted_episodes(envs, episodes, seed=0, *, split=None, episodes_per_shard=1024,
+                       frame_stride=1, extra_vocabulary=()):
+  """What `write_mixed(envs, episodes, _, seed, split=split, episodes_per_shard=...,
+  frame_stride=..., extra_vocabulary=...)` will store, as training reads it (frames, actions,
+  instruction, and the manifest's "vocabulary", which the tokenizer's corpus includes), without
+  simulating anything: `generate.predicted_episodes` of the whole dataset, in the order the
+  top manifest lists the shards (task 0's shard 0, task 1's shard 0, ..., task 0's shard 1).
+
+  The frames and actions are zero views of the exact shapes and dtypes: those of the first
+  task's traced batch function (a mixed dataset's tasks store the same arrays, or
+  `write_mixed` raises); the instructions are each task's exact ones (host functions of seed
+  and index, nothing traced).
+  """
+  tasks = list(envs)
+  if not tasks:
+    raise ValueError("predicted_episodes: no tasks; expected at least one")
+  if episodes_per_shard < 1:
+    raise ValueError(f"episodes_per_shard={episodes_per_shard}; expected >= 1")
+  counts = task_episodes(episodes, tasks)
+  empty = [t for t, n in counts.items() if n < 1]
+  if empty:
+    raise ValueError(f"episodes={episodes} leaves none for task(s) {empty}; expected at least "
+                     f"{len(tasks)} (one per task)")
+  first = generate.predicted_episodes(envs[tasks[0]], split, 1, seed, frame_stride=frame_stride)
+  texts = {t: generate.predicted_instructions(env, split, counts[t], seed)
+           for t, env in envs.items()}
+  order = []
+  for r in range(max(-(-n // episodes_per_shard) for n in counts.values())):
+    for t in tasks:
+      order.extend(texts[t][r * episodes_per_shard:(r + 1) * episodes_per_shard])
+  n = len(order)
+  return {"frames": generate.broadcast_zeros((n,) + first["frames"].shape[1:],
+                                             first["frames"].dtype),
+          "actions": generate.broadcast_zeros((n,) + first["actions"].shape[1:],
+                                              first["actions"].dtype),
+          "instruction": np.array(order),
+          "vocabulary": sorted(set(vocabulary(envs.values())) | set(extra_vocabulary))}
 
 
 def _task_summary(name, m):

@@ -369,20 +369,8 @@ def evaluate_tasks(workdir: str, options: Options = Options(), *, tasks, policy:
   Writes OUT/<task>/{results.json, report.md, GIFs} and OUT/{results.json,
   report.md} with per-task success +- s.e. (OUT default `workdir`/eval_<policy>).
   """
-  build = _builder(policy)
-  if policy in ("replay", PLANS):
-    raise ValueError(f"policy={policy!r} replays the demos or stored plans of one task; expected "
-                     f"one of {tuple(p for p in POLICIES if p not in ('replay', PLANS))} for a "
-                     "task list")
-  tasks = suites.resolve(tasks)
-  if episodes < 1:
-    raise ValueError(f"episodes={episodes}; expected >= 1")
-  paths = workdir_lib.paths(workdir, dirs)
+  envs, built = _task_policies(workdir, options, tasks, policy, episodes, dirs, abstract=False)
   out_dir = out_dir or os.path.join(workdir, f"eval_{policy}")
-  envs = {t: workdir_lib.task_env(paths[workdir_lib.DATA], t) for t in tasks}
-  built = {t: build(paths, env, options) for t, env in envs.items()}
-  for t, env in envs.items():              # every task's words, before the first compile
-    check_vocabulary(env, built[t].models)
   title = next(iter(built.values())).title.split(":")[0]
   per_task = {}
   for task, env in envs.items():
@@ -402,3 +390,41 @@ def evaluate_tasks(workdir: str, options: Options = Options(), *, tasks, policy:
   results["videos"] = {t: [dict(v, file=f"{t}/{v['file']}") for vs in r["videos"].values()
                            for v in vs] for t, r in per_task.items()}
   return results
+
+
+def _task_policies(workdir, options, tasks, policy, episodes, dirs, abstract):
+  """({task: env}, {task: built policy}) of `evaluate_tasks` and `lower_tasks`, checked."""
+  build = _builder(policy)
+  if policy in ("replay", PLANS):
+    raise ValueError(f"policy={policy!r} replays the demos or stored plans of one task; expected "
+                     f"one of {tuple(p for p in POLICIES if p not in ('replay', PLANS))} for a "
+                     "task list")
+  tasks = suites.resolve(tasks)
+  if episodes < 1:
+    raise ValueError(f"episodes={episodes}; expected >= 1")
+  paths = workdir_lib.paths(workdir, dirs)
+  envs = {t: workdir_lib.task_env(paths[workdir_lib.DATA], t) for t in tasks}
+  built = {t: build(paths, env, options, abstract=abstract) for t, env in envs.items()}
+  for t, env in envs.items():              # every task's words, before the first compile
+    check_vocabulary(env, built[t].models)
+  return envs, built
+
+
+def lower_tasks(workdir: str, options: Options = Options(), *, tasks, policy: str = "unipi",
+                episodes: int = 32, batch_size: int = 16, seed: int = 0,
+                dirs: Optional[dict] = None, abstract: bool = True) -> dict:
+  """{task: the lowered program `evaluate_tasks` with the same arguments runs for it}, in the
+  order it runs them (`jax.stages.Lowered`, one per task: each task has its own MJX model).
+
+  With `abstract`, the models' parameters are shapes only (as `lower_workdir`): the
+  programs lower as soon as the training runs have written their config and tokenizer, and
+  `.compile()` on each fills the persistent compilation cache the evaluation loads from.
+  """
+  envs, built = _task_policies(workdir, options, tasks, policy, episodes, dirs, abstract)
+  out = {}
+  for task, env in envs.items():   # harness.evaluate's one split (None), as evaluate_tasks
+    split_seed = rollout_lib.split_seed(seed, None, 0)
+    drawn = rollout_lib.draw_goals(env, None, episodes, split_seed)
+    out[task] = rollout_lib.run_batches(built[task].episode_fn, drawn, batch_size, split_seed,
+                                        built[task].encode, lower_only=True)
+  return out

@@ -117,7 +117,8 @@ def stored_frame_step(config, episode_len, stored_stride):
 
 def load_inputs(config, workdir, episodes=None, stored_stride=1):
   """Inputs of a run; `episodes` (same keys as `read_episodes`, frames stored every
-  `stored_stride` control steps) replaces the dataset."""
+  `stored_stride` control steps; optionally "vocabulary", a mixed dataset's manifest's)
+  replaces the dataset."""
   if episodes is None:
     episodes, stored_stride = read_episodes(config)
   _check_episodes(episodes, stored_stride)
@@ -148,9 +149,12 @@ def load_inputs(config, workdir, episodes=None, stored_stride=1):
   train = {k: v[:n_train] for k, v in train.items()}
   if config.kind != "idm":
     # a mixed dataset's manifest adds every instruction of its tasks (and of its vocabulary
-    # tasks, e.g. held-out test tasks) to the corpus; single-task datasets have none
-    tokenizer = get_tokenizer(config, workdir,
-                              instr_all[:n_train] + dataset_vocabulary(config.data.dir))
+    # tasks, e.g. held-out test tasks) to the corpus; single-task datasets have none.
+    # Episodes given in the dataset's place may carry it ("vocabulary": the predicted demos
+    # of a mixed dataset still being written)
+    vocab = (list(episodes["vocabulary"]) if "vocabulary" in episodes
+             else dataset_vocabulary(config.data.dir))
+    tokenizer = get_tokenizer(config, workdir, instr_all[:n_train] + vocab)
     ids, mask = tokenizer.encode(instructions, config.text.max_len)
     tables = {"text_ids": ids, "text_mask": mask}
     if config.text.encoder == "t5":
