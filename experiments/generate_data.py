@@ -5,7 +5,8 @@
 
   # one mixed-task dataset: episodes split evenly over the tasks, generated batched per task
   python -m experiments.generate_data --suite cliport_train --vocab_tasks cliport_test \\
-      --episodes 200000 --out /data/cliport_train --batch 4096 --frame_stride 4
+      --episodes 200000 --out /data/cliport_train --batch 4096 --frame_stride 4 \\
+      --compile_processes 11
   python -m experiments.generate_data --task paint_place,OTHER --episodes 64 --out /tmp/mixed
 
 Resumable: rerunning the same command after a kill skips the shards already
@@ -20,7 +21,7 @@ import time
 
 import numpy as np
 
-from experiments.cli import run_main
+from experiments.cli import run_main, use_compile_cache, user_cache_dir
 from unipi_jax.data import dataset, generate, mixed, preview, writer
 
 
@@ -51,6 +52,11 @@ def parse_args(argv):
   p.add_argument("--writers", type=int, default=writer.DEFAULT_WRITERS,
                  help="threads compressing and writing shards while the next is generated "
                       "(0: one after another)")
+  p.add_argument("--compile_processes", type=int, default=0, metavar="N",
+                 help="mixed datasets: compile the tasks' programs in up to N processes of "
+                      "their own first (through the persistent compilation cache, default "
+                      "~/.cache/unipi_jax/jax_cache); threads alone did not compile 11 tasks at "
+                      "once on a GPU machine. 0: threads")
   p.add_argument("--no_progress", action="store_true")
   return p.parse_args(argv)
 
@@ -92,9 +98,14 @@ def main(argv=None):
                 writers=args.writers)
   resolution = generate.parse_resolution(args.resolution)
   t0 = time.perf_counter()
+  if args.compile_processes < 0:
+    raise ValueError(f"--compile_processes {args.compile_processes}; expected >= 0")
   if args.suite or "," in spec:
+    if args.compile_processes:   # the processes hand their programs over in the cache
+      use_compile_cache(user_cache_dir("jax_cache"))
     manifest = mixed.generate_mixed(spec, args.episodes, args.out, resolution, args.seed,
-                                    split=args.split, vocab_tasks=args.vocab_tasks, **common)
+                                    split=args.split, vocab_tasks=args.vocab_tasks,
+                                    compile_processes=args.compile_processes, **common)
   else:
     if args.vocab_tasks:
       raise ValueError(f"--vocab_tasks {args.vocab_tasks!r} applies to mixed-task datasets "

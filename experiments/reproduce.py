@@ -139,7 +139,8 @@ def stage_data(c, workdir, overwrite=False):
     manifest = mixed.generate_mixed(
         c.env, c.data.episodes, out, c.resolution, c.data.seed, split=c.data.split or None,
         vocab_tasks=eval_tasks(c), batch_size=c.data.batch, progress=False,
-        compress=c.data.compress, overwrite=overwrite)
+        compress=c.data.compress, overwrite=overwrite,
+        compile_processes=int(c.data.get("compile_processes", 0)))
     tasks = {t: {"episodes": m["episodes"], "oracle_success_rate": m["success_rate"]}
              for t, m in manifest["tasks"].items()}
     return _record(workdir, "data", {"dir": out, "episodes": manifest["episodes"],

@@ -96,3 +96,9 @@ def use_xla_linalg_on_cpu() -> bool:
       mlir.register_lowering(primitive, rule, platform="cpu")
     _APPLIED = True
     return True
+
+
+def applied() -> bool:
+  """Whether `use_xla_linalg_on_cpu` has registered its lowerings in this process (a process
+  that compiles programs for this one must do the same to lower them alike)."""
+  return _APPLIED

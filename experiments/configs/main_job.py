@@ -209,6 +209,9 @@ def _cliport(c):
   c.env_config = ml_collections.ConfigDict()
   c.data.split = ""               # each task's own split
   c.eval.tasks = "cliport_test"
+  # the data stage compiles the tasks' demo programs in this many processes of their own
+  # (0: threads of one process; only the cliport configs carry the key)
+  c.data.compile_processes = 0
   # with parallel_train (cliport_gpu), the training programs compile beside the data stage on
   # the mixed dataset as predicted, then the evaluation's, one program per test task
   for kind in ("planner", "tsr"):
@@ -232,8 +235,11 @@ def cliport_gpu_config():
   c.evaluate_paused = False          # commands of time_budget_s resume until the budgets
   c.planner.train.num_steps = 2500
   c.data.episodes, c.data.batch = 11 * 512, 512
+  # threads alone did not compile the 11 tasks' programs at once on an H200: none had finished
+  # after 9 minutes, one alone takes about a minute (BUILD.md section 5)
+  c.data.compile_processes = 11
   c.eval.episodes = 200
-  c.eval_reserve_s = 100.0           # its evaluation compiles one program per test task
+  c.eval_reserve_s = 100.0           # three test tasks of 200 scenes each
   return c
 
 

@@ -103,6 +103,12 @@ def test_bad_task_lists_are_clear_errors_before_anything_runs(tiny_tasks, tmp_pa
   with pytest.raises(ValueError, match=r"writers=-1; expected an int >= 0"):
     generate_data.main(["--task", "tiny_turn,tiny_spin", "--episodes", "4", "--out", out,
                         "--writers", "-1"])
+  with pytest.raises(ValueError, match=r"--compile_processes -1; expected >= 0"):
+    generate_data.main(["--task", "tiny_turn,tiny_spin", "--episodes", "4", "--out", out,
+                        "--compile_processes", "-1"])
+  assert not os.path.exists(out)
+  with pytest.raises(ValueError, match=r"compile_processes=-2; expected an int >= 0"):
+    mixed.write_mixed(envs, 4, out, compile_processes=-2)
   assert not os.path.exists(out)
   assert mixed.task_episodes(200000, suites.CLIPORT_TRAIN)[suites.CLIPORT_TRAIN[0]] == 18182
   assert sum(mixed.task_episodes(200000, suites.CLIPORT_TRAIN).values()) == 200000
@@ -133,14 +139,32 @@ def test_paint_place_beside_another_task(tmp_path):
   class TwoBowlsEnv(PaintPlaceEnv):
     config_cls = TwoBowls
 
+  import jax
+  from jax import monitoring
+  from jax._src import compilation_cache   # private: a fresh cache for this test alone
+  hits = []
+  listen = lambda event, **kw: hits.append(event) if event.endswith("cache_hits") else None
   registry.register("paint_place_two_bowls", TwoBowlsEnv)
+  monitoring.register_event_listener(listen)
+  shared_cache = jax.config.jax_compilation_cache_dir
+  jax.config.update("jax_compilation_cache_dir", str(tmp_path / "cache"))
+  compilation_cache.reset_cache()
   try:
     out = str(tmp_path / "pp")
+    # the built-in task's program compiles in a process of its own into the persistent
+    # cache (tests/conftest.py), from which this process loads it; the task registered here
+    # alone (a fresh interpreter lacks it) compiles here
     m = mixed.generate_mixed("paint_place,paint_place_two_bowls", 4, out, (24, 32), seed=4,
-                             batch_size=2, episodes_per_shard=2, progress=False)
+                             batch_size=2, episodes_per_shard=2, progress=False,
+                             compile_processes=2)
     data = dataset.DemoDataset.open(out).load()
   finally:
     registry._REGISTRY.pop("paint_place_two_bowls", None)
+    monitoring.unregister_event_listener(listen)
+    jax.config.update("jax_compilation_cache_dir", shared_cache)
+    compilation_cache.reset_cache()
+  # the cache was empty: what this process loaded from it, the other process compiled
+  assert hits, "the program compiled in a process was not loaded from the cache"
   assert m["tasks"]["paint_place"]["split"] == "seen"
   assert m["tasks"]["paint_place_two_bowls"]["env_config"]["num_bowls"] == 2
   assert m["success_rate"] == 1.0 and data["instruction"].dtype == "<U64"

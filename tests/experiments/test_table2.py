@@ -82,7 +82,8 @@ def test_cliport_gpu_compiles_its_programs_ahead():
   # the multi-task job compiles its training programs beside the data stage (on the mixed
   # dataset as predicted) and its evaluation's, one per test task, beside the training
   c = reproduce.load_config("cliport_gpu")
-  assert c.parallel_train and c.eval.precompile
+  assert c.parallel_train and c.eval.precompile and c.data.compile_processes == 11
+  assert reproduce.load_config("cliport_quick").data.compile_processes == 0
   assert reproduce.compile_order(c) == ["planner", "idm", "tsr"]
 
 

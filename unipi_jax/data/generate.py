@@ -157,30 +157,110 @@ def stride_frames(out, frame_stride):
   return dict(out, frames=out["frames"][:, ::frame_stride], qpos=out["qpos"][:, ::frame_stride])
 
 
-def compile_batch_fn(env, length, batch_size, goals):
-  """``make_batch_fn(env, length)`` compiled ahead of time for batches of ``batch_size`` with
-  goals like ``goals`` int[batch_size, G] (the shapes `host_batch` calls it with). XLA's
-  compilation releases Python's lock, so several tasks' programs compile at once in threads
-  (`compile_batch_fns`)."""
+def lower_batch_fn(env, length, batch_size, goals):
+  """``make_batch_fn(env, length)`` lowered for batches of ``batch_size`` with goals like
+  ``goals`` int[batch_size, G] (the shapes `host_batch` calls it with; only the goals' shape
+  enters the program)."""
   goals = np.asarray(goals, np.int32)
   if goals.ndim != 2 or goals.shape[0] != batch_size:
     raise ValueError(f"goals of shape {goals.shape}; expected [{batch_size}, goal_size]")
   return make_batch_fn(env, length).lower(
-      jax.random.key(0), jnp.zeros((batch_size,), jnp.int32), jnp.asarray(goals)).compile()
+      jax.random.key(0), jnp.zeros((batch_size,), jnp.int32), jnp.asarray(goals))
 
 
-def compile_batch_fns(jobs, threads=None):
+def compile_batch_fn(env, length, batch_size, goals):
+  """`lower_batch_fn` compiled ahead of time. XLA's compilation releases Python's lock, so
+  several tasks' programs compile at once in threads (`compile_batch_fns`)."""
+  return lower_batch_fn(env, length, batch_size, goals).compile()
+
+
+def compile_batch_fns(jobs, threads=None, processes=0):
   """{name: compiled batch fn} of ``jobs`` {name: (env, length, batch_size, goals)}
   (`compile_batch_fn`), compiled in up to ``threads`` threads at once (default: one per job,
-  at most the CPU count); returns (fns, seconds)."""
+  at most the CPU count); returns (fns, seconds).
+
+  With ``processes`` > 0 (and JAX's persistent compilation cache on), the jobs of built-in
+  environments (`registry.BUILTIN`, which a fresh interpreter has) compile first in up to
+  that many spawned processes into the cache, while this process lowers them; this process
+  then loads them from the cache. Threads alone did not make 11 CLIPort programs compile at
+  once on a GPU machine: none had finished after 9 minutes, where one alone takes about a
+  minute (BUILD.md section 5). A job a process could not compile compiles here."""
   t0 = time.perf_counter()
   if not jobs:
     return {}, 0.0
+  if processes < 0:
+    raise ValueError(f"processes={processes}; expected >= 0")
+  spawned = _spawn_compiles(jobs, processes) if processes else None
+  try:
+    lowered = {name: lower_batch_fn(*job) for name, job in jobs.items()} if spawned else None
+    if spawned:
+      _join_compiles(*spawned)
+  finally:
+    if spawned:
+      spawned[0].shutdown(wait=True, cancel_futures=True)
   threads = threads or min(len(jobs), os.cpu_count() or 1)
+  compile_one = (lambda name: lowered[name].compile()) if lowered else \
+      (lambda name: compile_batch_fn(*jobs[name]))
   with concurrent.futures.ThreadPoolExecutor(max_workers=threads) as pool:
-    futures = {name: pool.submit(compile_batch_fn, *job) for name, job in jobs.items()}
+    futures = {name: pool.submit(compile_one, name) for name in jobs}
     fns = {name: f.result() for name, f in futures.items()}
   return fns, time.perf_counter() - t0
+
+
+def _builtin_name(name, env):
+  return name in registry.BUILTIN and type(env) is registry.BUILTIN[name]
+
+
+def _spawn_compiles(jobs, processes):
+  """(pool, {name: future}) of the jobs that compile in processes of their own, or None when
+  no job can (no persistent cache, or no job of a built-in environment)."""
+  cache = jax.config.jax_compilation_cache_dir
+  todo = {n: j for n, j in jobs.items() if _builtin_name(n, j[0])}
+  if not cache or not todo:
+    return None
+  import multiprocessing
+  from unipi_jax import cpu_linalg
+  pool = concurrent.futures.ProcessPoolExecutor(
+      max_workers=min(processes, len(todo)), mp_context=multiprocessing.get_context("spawn"),
+      initializer=_compile_process_init)
+  settings = (cache, float(jax.config.jax_persistent_cache_min_compile_time_secs),
+              cpu_linalg.applied())
+  futures = {}
+  for name, (env, length, batch_size, goals) in todo.items():
+    goal_size = int(np.asarray(goals).shape[1])
+    futures[name] = pool.submit(_compile_in_process, name, dataclasses.asdict(env.config),
+                                int(length), int(batch_size), goal_size, *settings)
+  return pool, futures
+
+
+def _join_compiles(pool, futures):
+  for name, f in futures.items():
+    try:
+      f.result()
+    except Exception as e:   # noqa: BLE001 - compiled here instead (compile_batch_fns)
+      print(f"[generate] the process compiling {name!r} failed ({type(e).__name__}: {e}); "
+            "compiling it here", flush=True)
+
+
+def _compile_process_init():
+  # memory on demand: a compile needs little, and a preallocating process would take most of
+  # the accelerator from the one that runs the programs
+  os.environ["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"
+
+
+def _compile_in_process(name, config, length, batch_size, goal_size, cache, min_compile_s,
+                        xla_linalg):
+  """A spawned process's job: the batch program of built-in env `name` with `config`,
+  compiled into the persistent cache `cache` (lowered as the parent lowers it)."""
+  jax.config.update("jax_compilation_cache_dir", cache)
+  jax.config.update("jax_persistent_cache_min_compile_time_secs", min_compile_s)
+  if xla_linalg:
+    from unipi_jax import cpu_linalg
+    cpu_linalg.use_xla_linalg_on_cpu()
+  env = registry.make(name, **config)
+  t0 = time.perf_counter()
+  compile_batch_fn(env, length, batch_size, np.zeros((batch_size, goal_size), np.int32))
+  return time.perf_counter() - t0
 
 
 class BatchedEpisodes:

@@ -127,10 +127,12 @@ def _task_summary(name, m):
           "num_shards": m["num_shards"], "goal_size": m["config"].get("goal_size")}
 
 
-def compile_tasks(envs, counts, out_dir, seed, split, batch_size, overwrite=False):
+def compile_tasks(envs, counts, out_dir, seed, split, batch_size, overwrite=False,
+                  processes=0):
   """The batch programs of the tasks still to generate (a task whose dataset under
-  `out_dir` is complete needs none), compiled at once in threads
-  (`generate.compile_batch_fns`): ({task: compiled fn}, seconds)."""
+  `out_dir` is complete needs none), compiled at once in threads, or first in up to
+  `processes` processes of their own (`generate.compile_batch_fns`):
+  ({task: compiled fn}, seconds)."""
   jobs = {}
   for t, env in envs.items():
     part = os.path.join(out_dir, TASKS_DIR, t)
@@ -141,17 +143,20 @@ def compile_tasks(envs, counts, out_dir, seed, split, batch_size, overwrite=Fals
     goals = generate.demo_goal_fn(env, seed, split)(np.arange(bs, dtype=np.int32))
     env.check_goals(goals)               # a task's bad goals fail before any compile
     jobs[t] = (env, env.config.episode_length, bs, goals)
-  return generate.compile_batch_fns(jobs)
+  return generate.compile_batch_fns(jobs, processes=processes)
 
 
 def write_mixed(envs, episodes, out_dir, seed=0, *, split=None, batch_size=64,
                 episodes_per_shard=1024, overwrite=False, progress=True, compress=True,
-                frame_stride=1, extra_vocabulary=(), writers=writer.DEFAULT_WRITERS):
+                frame_stride=1, extra_vocabulary=(), writers=writer.DEFAULT_WRITERS,
+                compile_processes=0):
   """Writes `episodes` demos of the tasks `envs` ({task name: env}) into one dataset.
 
   Resumable (a rerun continues each task where it stopped) and atomic; `overwrite` starts
   afresh. `split` None draws each task's goals from its config's split. The tasks' batch
-  programs compile at once, in threads, before any is run (`compile_tasks`); `writers`
+  programs compile at once, in threads, before any is run (`compile_tasks`; with
+  `compile_processes` > 0 and a persistent compilation cache, first in that many processes
+  of their own, which a GPU machine needs to compile several tasks at once); `writers`
   threads write each task's shards while its next shard is generated. Returns the
   manifest (its "tasks" hold each task's episodes, oracle success rate and env config).
   """
@@ -159,6 +164,8 @@ def write_mixed(envs, episodes, out_dir, seed=0, *, split=None, batch_size=64,
   if not tasks:
     raise ValueError("write_mixed: no tasks; expected at least one")
   writer.check_writers(writers)          # before the tasks' programs compile
+  if not isinstance(compile_processes, int) or compile_processes < 0:
+    raise ValueError(f"compile_processes={compile_processes!r}; expected an int >= 0")
   counts = task_episodes(episodes, tasks)
   empty = [t for t, n in counts.items() if n < 1]
   if empty:
@@ -185,7 +192,8 @@ def write_mixed(envs, episodes, out_dir, seed=0, *, split=None, batch_size=64,
     start = store.new_manifest(env=MIXED, split=split or "default", config=config,
                                episodes=episodes, episodes_per_shard=episodes_per_shard, specs=None)
     atomic.write_json(path, start, sort_keys=True)
-    fns, seconds = compile_tasks(envs, counts, out_dir, seed, split, batch_size, overwrite)
+    fns, seconds = compile_tasks(envs, counts, out_dir, seed, split, batch_size, overwrite,
+                                 processes=compile_processes)
     if fns and progress:
       print(f"[mixed] compiled the batch programs of {len(fns)} task(s) at once in "
             f"{seconds:.1f} s", flush=True)
