@@ -250,3 +250,35 @@ def test_predicted_episodes_are_what_training_reads(mixed_dir):
     mixed.predicted_episodes(envs, 1, 0)
   with pytest.raises(ValueError, match="episodes_per_shard=0"):
     mixed.predicted_episodes(envs, 7, 0, episodes_per_shard=0)
+
+
+@pytest.mark.slow
+def test_a_cliport_task_compiles_in_a_process_and_loads_here(tmp_path):
+  # its config nests dataclasses (the scene's object shapes): the process gets the config
+  # object itself and builds the same env, so its program is the one this process loads
+  import jax
+  from jax import monitoring
+  from jax._src import compilation_cache   # private: a fresh cache for this test alone
+  from unipi_jax.data import generate
+  env = generate.make_env("packing-boxes-pairs-seen-colors", None, (12, 16))
+  goals = generate.demo_goal_fn(env, 0)(np.arange(1, dtype=np.int32))
+  hits = []
+  listen = lambda event, **kw: hits.append(event) if event.endswith("cache_hits") else None
+  monitoring.register_event_listener(listen)
+  shared_cache = jax.config.jax_compilation_cache_dir
+  jax.config.update("jax_compilation_cache_dir", str(tmp_path / "cache"))
+  compilation_cache.reset_cache()
+  try:
+    fns, seconds = generate.compile_batch_fns(
+        {"packing-boxes-pairs-seen-colors": (env, env.config.episode_length, 1, goals)},
+        processes=1)
+  finally:
+    monitoring.unregister_event_listener(listen)
+    jax.config.update("jax_compilation_cache_dir", shared_cache)
+    compilation_cache.reset_cache()
+  assert hits and seconds > 0
+  out = fns["packing-boxes-pairs-seen-colors"](jax.random.key(0), np.arange(1, dtype=np.int32),
+                                               goals)
+  assert out["frames"].shape == (1, env.config.episode_length + 1, 12, 16, 3)
+  with pytest.raises(ValueError, match="processes=-1"):
+    generate.compile_batch_fns({"x": (env, 1, 1, goals)}, processes=-1)

@@ -228,9 +228,19 @@ def _spawn_compiles(jobs, processes):
   futures = {}
   for name, (env, length, batch_size, goals) in todo.items():
     goal_size = int(np.asarray(goals).shape[1])
-    futures[name] = pool.submit(_compile_in_process, name, dataclasses.asdict(env.config),
+    futures[name] = pool.submit(_compile_in_process, name, _config_overrides(env.config),
                                 int(length), int(batch_size), goal_size, *settings)
   return pool, futures
+
+
+def _config_overrides(config):
+  """{field: value} where `config` differs from its class's defaults (e.g. height, width,
+  split): what `registry.make` needs to build the same env. Not `dataclasses.asdict`, which
+  turns nested dataclasses (a scene's object shapes) into dicts, nor the config object, whose
+  class a task variant may define at run time (not importable, so not sent to a process)."""
+  default = type(config)()
+  return {f.name: getattr(config, f.name) for f in dataclasses.fields(config)
+          if getattr(config, f.name) != getattr(default, f.name)}
 
 
 def _join_compiles(pool, futures):
@@ -250,8 +260,8 @@ def _compile_process_init():
 
 def _compile_in_process(name, config, length, batch_size, goal_size, cache, min_compile_s,
                         xla_linalg):
-  """A spawned process's job: the batch program of built-in env `name` with `config`,
-  compiled into the persistent cache `cache` (lowered as the parent lowers it)."""
+  """A spawned process's job: the batch program of built-in env `name` with config overrides
+  `config`, compiled into the persistent cache `cache` (lowered as the parent lowers it)."""
   jax.config.update("jax_compilation_cache_dir", cache)
   jax.config.update("jax_persistent_cache_min_compile_time_secs", min_compile_s)
   if xla_linalg:
