@@ -139,32 +139,20 @@ def test_paint_place_beside_another_task(tmp_path):
   class TwoBowlsEnv(PaintPlaceEnv):
     config_cls = TwoBowls
 
-  import jax
-  from jax import monitoring
-  from jax._src import compilation_cache   # private: a fresh cache for this test alone
-  hits = []
-  listen = lambda event, **kw: hits.append(event) if event.endswith("cache_hits") else None
+  from unipi_jax.data import generate
   registry.register("paint_place_two_bowls", TwoBowlsEnv)
-  monitoring.register_event_listener(listen)
-  shared_cache = jax.config.jax_compilation_cache_dir
-  jax.config.update("jax_compilation_cache_dir", str(tmp_path / "cache"))
-  compilation_cache.reset_cache()
   try:
     out = str(tmp_path / "pp")
-    # the built-in task's program compiles in a process of its own into the persistent
-    # cache (tests/conftest.py), from which this process loads it; the task registered here
-    # alone (a fresh interpreter lacks it) compiles here
     m = mixed.generate_mixed("paint_place,paint_place_two_bowls", 4, out, (24, 32), seed=4,
-                             batch_size=2, episodes_per_shard=2, progress=False,
-                             compile_processes=2)
+                             batch_size=2, episodes_per_shard=2, progress=False)
     data = dataset.DemoDataset.open(out).load()
+    # a task registered here alone (a fresh interpreter lacks it) gets no compile process
+    # (tests/data: test_a_cliport_task_compiles_in_a_process_and_loads_here has one that does)
+    env = registry.make("paint_place_two_bowls", height=24, width=32)
+    job = (env, env.config.episode_length, 2, env.demo_goals(0, np.arange(2)))
+    assert generate._spawn_compiles({"paint_place_two_bowls": job}, 2) is None
   finally:
     registry._REGISTRY.pop("paint_place_two_bowls", None)
-    monitoring.unregister_event_listener(listen)
-    jax.config.update("jax_compilation_cache_dir", shared_cache)
-    compilation_cache.reset_cache()
-  # the cache was empty: what this process loaded from it, the other process compiled
-  assert hits, "the program compiled in a process was not loaded from the cache"
   assert m["tasks"]["paint_place"]["split"] == "seen"
   assert m["tasks"]["paint_place_two_bowls"]["env_config"]["num_bowls"] == 2
   assert m["success_rate"] == 1.0 and data["instruction"].dtype == "<U64"

@@ -82,6 +82,19 @@ def vocab_tasks_vocabulary(vocab_tasks, resolution):
   return vocabulary([generate.make_env(t, None, resolution) for t in suites.resolve(vocab_tasks)])
 
 
+def _task_counts(caller, envs, episodes):
+  """(tasks, `task_episodes`), or ValueError when there is no task or a task gets none."""
+  tasks = list(envs)
+  if not tasks:
+    raise ValueError(f"{caller}: no tasks; expected at least one")
+  counts = task_episodes(episodes, tasks)
+  empty = [t for t, n in counts.items() if n < 1]
+  if empty:
+    raise ValueError(f"episodes={episodes} leaves none for task(s) {empty}; expected at least "
+                     f"{len(tasks)} (one per task)")
+  return tasks, counts
+
+
 def predicted_episodes(envs, episodes, seed=0, *, split=None, episodes_per_shard=1024,
                        frame_stride=1, extra_vocabulary=()):
   """What `write_mixed(envs, episodes, _, seed, split=split, episodes_per_shard=...,
@@ -95,16 +108,9 @@ def predicted_episodes(envs, episodes, seed=0, *, split=None, episodes_per_shard
   `write_mixed` raises); the instructions are each task's exact ones (host functions of seed
   and index, nothing traced).
   """
-  tasks = list(envs)
-  if not tasks:
-    raise ValueError("predicted_episodes: no tasks; expected at least one")
+  tasks, counts = _task_counts("predicted_episodes", envs, episodes)
   if episodes_per_shard < 1:
     raise ValueError(f"episodes_per_shard={episodes_per_shard}; expected >= 1")
-  counts = task_episodes(episodes, tasks)
-  empty = [t for t, n in counts.items() if n < 1]
-  if empty:
-    raise ValueError(f"episodes={episodes} leaves none for task(s) {empty}; expected at least "
-                     f"{len(tasks)} (one per task)")
   first = generate.predicted_episodes(envs[tasks[0]], split, 1, seed, frame_stride=frame_stride)
   texts = {t: generate.predicted_instructions(env, split, counts[t], seed)
            for t, env in envs.items()}
@@ -160,17 +166,10 @@ def write_mixed(envs, episodes, out_dir, seed=0, *, split=None, batch_size=64,
   threads write each task's shards while its next shard is generated. Returns the
   manifest (its "tasks" hold each task's episodes, oracle success rate and env config).
   """
-  tasks = list(envs)
-  if not tasks:
-    raise ValueError("write_mixed: no tasks; expected at least one")
+  tasks, counts = _task_counts("write_mixed", envs, episodes)
   writer.check_writers(writers)          # before the tasks' programs compile
   if not isinstance(compile_processes, int) or compile_processes < 0:
     raise ValueError(f"compile_processes={compile_processes!r}; expected an int >= 0")
-  counts = task_episodes(episodes, tasks)
-  empty = [t for t, n in counts.items() if n < 1]
-  if empty:
-    raise ValueError(f"episodes={episodes} leaves none for task(s) {empty}; expected at least "
-                     f"{len(tasks)} (one per task)")
   width = generate.instruction_width(envs.values())
   goal_width = max(int(env.goal_size) for env in envs.values())
   vocab = sorted(set(vocabulary(envs.values())) | set(extra_vocabulary))
