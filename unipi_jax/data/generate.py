@@ -190,17 +190,17 @@ def compile_batch_fns(jobs, threads=None, processes=0):
     return {}, 0.0
   if processes < 0:
     raise ValueError(f"processes={processes}; expected >= 0")
+  compile_one = lambda name: compile_batch_fn(*jobs[name])
   spawned = _spawn_compiles(jobs, processes) if processes else None
-  try:
-    lowered = {name: lower_batch_fn(*job) for name, job in jobs.items()} if spawned else None
-    if spawned:
-      _join_compiles(*spawned)
-  finally:
-    if spawned:
-      spawned[0].shutdown(wait=True, cancel_futures=True)
+  if spawned:
+    pool, futures = spawned
+    try:   # this process lowers while the others compile, then loads their programs
+      lowered = {name: lower_batch_fn(*job) for name, job in jobs.items()}
+      _join_compiles(futures)
+    finally:
+      pool.shutdown(wait=True, cancel_futures=True)
+    compile_one = lambda name: lowered[name].compile()
   threads = threads or min(len(jobs), os.cpu_count() or 1)
-  compile_one = (lambda name: lowered[name].compile()) if lowered else \
-      (lambda name: compile_batch_fn(*jobs[name]))
   with concurrent.futures.ThreadPoolExecutor(max_workers=threads) as pool:
     futures = {name: pool.submit(compile_one, name) for name in jobs}
     fns = {name: f.result() for name, f in futures.items()}
@@ -243,7 +243,7 @@ def _config_overrides(config):
           if getattr(config, f.name) != getattr(default, f.name)}
 
 
-def _join_compiles(pool, futures):
+def _join_compiles(futures):
   for name, f in futures.items():
     try:
       f.result()

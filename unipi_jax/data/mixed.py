@@ -124,7 +124,12 @@ def predicted_episodes(envs, episodes, seed=0, *, split=None, episodes_per_shard
           "actions": generate.broadcast_zeros((n,) + first["actions"].shape[1:],
                                               first["actions"].dtype),
           "instruction": np.array(order),
-          "vocabulary": sorted(set(vocabulary(envs.values())) | set(extra_vocabulary))}
+          "vocabulary": manifest_vocabulary(envs, extra_vocabulary)}
+
+
+def manifest_vocabulary(envs, extra_vocabulary=()):
+  """The top manifest's "vocabulary": `vocabulary` of the tasks' envs and `extra_vocabulary`."""
+  return sorted(set(vocabulary(envs.values())) | set(extra_vocabulary))
 
 
 def _task_summary(name, m):
@@ -172,7 +177,7 @@ def write_mixed(envs, episodes, out_dir, seed=0, *, split=None, batch_size=64,
     raise ValueError(f"compile_processes={compile_processes!r}; expected an int >= 0")
   width = generate.instruction_width(envs.values())
   goal_width = max(int(env.goal_size) for env in envs.values())
-  vocab = sorted(set(vocabulary(envs.values())) | set(extra_vocabulary))
+  vocab = manifest_vocabulary(envs, extra_vocabulary)
   config = {"seed": seed, "tasks": tasks, "episodes_per_task": counts, "compress": compress,
             "frame_stride": frame_stride, "instruction_width": width, "goal_width": goal_width,
             "split": split, "episode_length": envs[tasks[0]].config.episode_length}

@@ -422,8 +422,8 @@ def lower_tasks(workdir: str, options: Options = Options(), *, tasks, policy: st
   """
   envs, built = _task_policies(workdir, options, tasks, policy, episodes, dirs, abstract)
   out = {}
-  for task, env in envs.items():   # harness.evaluate's one split (None), as evaluate_tasks
-    split_seed = rollout_lib.split_seed(seed, None, 0)
+  split_seed = rollout_lib.split_seed(seed, None, 0)   # harness.evaluate's one split (None)
+  for task, env in envs.items():
     drawn = rollout_lib.draw_goals(env, None, episodes, split_seed)
     out[task] = rollout_lib.run_batches(built[task].episode_fn, drawn, batch_size, split_seed,
                                         built[task].encode, lower_only=True)
