@@ -235,8 +235,9 @@ def cliport_gpu_config():
   c.evaluate_paused = False          # commands of time_budget_s resume until the budgets
   c.planner.train.num_steps = 2500
   c.data.episodes, c.data.batch = 11 * 512, 512
-  # threads alone did not compile the 11 tasks' programs at once on an H200: none had finished
-  # after 9 minutes, one alone takes about a minute (BUILD.md section 5)
+  # in threads of one process none of the 11 tasks' programs had compiled after 9 minutes on an
+  # H200, in 11 processes ten had after 7.5 (both with the renderer unrolled over the packing
+  # scenes' geoms, since fixed; BUILD.md section 5)
   c.data.compile_processes = 11
   c.eval.episodes = 200
   c.eval_reserve_s = 100.0           # three test tasks of 200 scenes each

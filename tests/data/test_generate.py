@@ -52,6 +52,7 @@ def test_tiny_dataset_round_trip(tmp_path):
   again = dataset.DemoDataset.open(str(tmp_path / "s4")).load()
   np.testing.assert_array_equal(again["frames"], data["frames"][:, ::4])  # same episodes, re-batched
   np.testing.assert_array_equal(again["actions"], data["actions"])
+  np.testing.assert_array_equal(again["qpos"], data["qpos"][:, ::4])
   gif = preview.write_gif(str(tmp_path / "p.gif"), data["frames"][:4], list(data["instruction"][:4]),
                           columns=2, scale=2, frame_stride=8)
   frames = imageio.mimread(gif)
@@ -59,17 +60,29 @@ def test_tiny_dataset_round_trip(tmp_path):
 
 
 @pytest.mark.slow
-def test_carry_collection_equals_scan_collection():
+def test_carry_collection_and_strided_rendering_equal_scan_collection():
   env = registry.make("paint_place", split="all", height=12, width=16)
   idx = np.arange(2, dtype=np.int32)
   goals = L.sample_demo_goals(env.split.seen, 0.5, 0, idx)
-  out = {mode: generate.make_batch_fn(env, env.config.episode_length, collect=mode)(
-      jax.random.key(3), jnp.asarray(idx), jnp.asarray(goals)) for mode in generate.COLLECT_MODES}
+  length = env.config.episode_length
+  args = (jax.random.key(3), jnp.asarray(idx), jnp.asarray(goals))
+  out = {mode: generate.make_batch_fn(env, length, collect=mode)(*args)
+         for mode in generate.COLLECT_MODES}
   for key in out["scan"]:
     np.testing.assert_array_equal(out["carry"][key], out["scan"][key], err_msg=key)
-  assert out["scan"]["frames"].shape == (2, env.config.episode_length + 1, 12, 16, 3)
+  assert out["scan"]["frames"].shape == (2, length + 1, 12, 16, 3)
+  # rendering only every 8th step (an outer scan of 10 kept steps, an inner one of 8 control
+  # steps) gives the every-step episode's frames and qpos strided, the same actions and success
+  strided = generate.make_batch_fn(env, length, "scan", 8)(*args)
+  assert strided["frames"].shape == (2, 11, 12, 16, 3) and strided["qpos"].shape == (2, 11, 6)
+  for key in out["scan"]:
+    every = out["scan"][key][:, ::8] if key in ("frames", "qpos") else out["scan"][key]
+    np.testing.assert_array_equal(strided[key], every, err_msg=key)
   with pytest.raises(ValueError, match="collect='stack'"):
     generate.episode(env, jax.random.key(0), goals[0], 80, collect="stack")
+  for stride, collect in ((3, "scan"), (0, "scan"), (8, "carry")):
+    with pytest.raises(ValueError, match=f"frame_stride={stride} with collect='{collect}'"):
+      generate.episode(env, jax.random.key(0), goals[0], 80, collect, stride)
 
 
 def test_a_task_without_instructions_is_rejected_by_name():
@@ -97,11 +110,11 @@ def test_a_batch_larger_than_a_shard_is_made_once():
             "goal": goals, "success": idx % 2 == 0}
 
   goal_fn = lambda idx: np.stack([idx, -idx], 1).astype(np.int32)
-  eps = generate.BatchedEpisodes(batch_fn, None, goal_fn, batch_size=5, frame_stride=4)
+  eps = generate.BatchedEpisodes(batch_fn, None, goal_fn, batch_size=5)
   got = [eps.take(s, 2) for s in (0, 2, 4, 6, 8)]          # shards of 2 from batches of 5
   assert calls == [0, 5] and eps.batches == 2
   frames = np.concatenate([g["frames"] for g in got])
-  assert frames.shape == (10, 3, 1)                          # 9 steps kept every 4th: 0, 4, 8
+  assert frames.shape == (10, 9, 1)
   np.testing.assert_array_equal(frames[:, 0, 0], np.arange(10))
   np.testing.assert_array_equal(np.concatenate([g["goal"] for g in got])[:, 1], -np.arange(10))
   again = eps.take(3, 4)                                     # back before the held batch

@@ -212,6 +212,15 @@ def test_the_programs_compiled_at_once_make_the_episodes_one_task_makes(mixed_di
   out = fns["tiny_spin"](jax.random.key(0), np.arange(2, dtype=np.int32),
                          envs["tiny_spin"].demo_goals(0, np.arange(2)))
   assert out["frames"].shape == (2, 81, 12, 16, 3)
+  # every 4th frame stored: the tasks' programs render those only, and store the same frames
+  strided = str(tmp_path / "s4")
+  generate_data.main(["--task", "tiny_turn,tiny_spin", "--vocab_tasks", "tiny_turn_test",
+                      "--episodes", "7", "--out", strided, "--frame_stride", "4", *ARGS])
+  every, kept = (dataset.DemoDataset.open(d).load() for d in (mixed_dir, strided))
+  assert kept["frames"].shape[1] == 21
+  np.testing.assert_array_equal(kept["frames"], every["frames"][:, ::4])
+  np.testing.assert_array_equal(kept["qpos"], every["qpos"][:, ::4])
+  np.testing.assert_array_equal(kept["actions"], every["actions"])
 
 
 def test_predicted_episodes_are_what_training_reads(mixed_dir):

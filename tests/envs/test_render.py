@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from unipi_jax import envs
-from unipi_jax.envs import render, render_bench, robot
+from unipi_jax.envs import registry, render, render_bench, robot
 
 # Camera 2 m above the origin looking straight down (camera frame == world frame),
 # fovy 90 so tan(fovy / 2) = 1; a 9 x 9 image has a pixel centred on the axis.
@@ -255,3 +255,20 @@ def test_auto_method_picks_the_backend_default():
   model = mujoco.MjModel.from_xml_string(TINY.format(cam="0 0 2"))
   r = render.make_renderer(model, render.RenderConfig(height=4, width=4, camera="top"))
   assert r.cfg.method == ("unrolled" if jax.default_backend() == "gpu" else "loop")
+
+
+def test_auto_method_unrolls_on_gpu_only_for_few_traced_geoms():
+  limit = render.AUTO_UNROLLED_MAX_GEOMS
+  assert render.auto_method("gpu", limit) == "unrolled"
+  assert render.auto_method("gpu", limit + 1) == "loop"
+  assert render.auto_method("cpu", 1) == "loop"
+  with pytest.raises(ValueError, match="traced_geoms=-1"):
+    render.auto_method("gpu", -1)
+  # a CLIPort packing scene traces 288 geoms (five slots of the 24 objects' 55 visible parts, all
+  # but one object's hidden by alpha, and 13 more), a block task 17: only the latter unrolls
+  env = registry.make("packing-seen-google-objects-seq")
+  traced = sum(len(ids) for _, ids in env.renderer.groups)
+  assert traced == 288
+  assert render.auto_method("gpu", traced) == "loop"
+  env = registry.make("put-block-in-bowl-seen-colors")
+  assert render.auto_method("gpu", sum(len(ids) for _, ids in env.renderer.groups)) == "unrolled"

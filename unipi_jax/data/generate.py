@@ -23,20 +23,40 @@ MAX_INSTRUCTION = 96   # characters: the task interface's bound on `env.instruct
 TASK_WIDTH = 64        # characters of the "task" array of a mixed dataset's episodes
 
 
-def episode(env, rng, goal, length, collect="scan"):
+def episode(env, rng, goal, length, collect="scan", frame_stride=1):
   """One oracle episode for ``goal`` int32[G] as arrays (pure; vmap for batches).
 
   ``collect`` picks how per-step outputs are gathered: "scan" stacks them as the
   scan's outputs; "carry" writes them into buffers carried through the loop at a
   carried step counter (same values; a different XLA program, see BUILD.md).
+  ``frame_stride`` k > 1 (with "scan"; k divides T) renders and keeps only the frames and
+  qpos of steps 0, k, 2k, ..., T: the same values as every step's strided, at 1/k of the
+  rendering (an outer scan over the kept steps, an inner one of k control steps).
 
-  Returns dict: frames uint8[T+1, H, W, 3], actions float32[T, 7], qpos float32[T+1, 6]
+  Returns dict: frames uint8[T/k+1, H, W, 3], actions float32[T, 7], qpos float32[T/k+1, 6]
   (arm joints), goal int32[G], success bool[].
   """
   if collect not in COLLECT_MODES:
     raise ValueError(f"collect={collect!r}; expected one of {COLLECT_MODES}")
+  if frame_stride < 1 or length % frame_stride or (frame_stride > 1 and collect != "scan"):
+    raise ValueError(f"frame_stride={frame_stride} with collect={collect!r}, length={length}: "
+                     "expected >= 1 and a divisor of the length (> 1 only with 'scan')")
   state = env.reset(rng, goal)
-  if collect == "scan":
+  if frame_stride > 1:
+    def control(s, _):
+      a = env.oracle_action(s)
+      return env.step(s, a), a
+
+    def kept(s, _):
+      out = (env.render(s), env.arm_qpos(s))
+      s, acts = jax.lax.scan(control, s, None, length=frame_stride)
+      return s, out + (acts,)
+
+    final, (frames, qpos, actions) = jax.lax.scan(kept, state, None, length=length // frame_stride)
+    actions = actions.reshape((length,) + actions.shape[2:])
+    frames = jnp.concatenate([frames, env.render(final)[None]])
+    qpos = jnp.concatenate([qpos, env.arm_qpos(final)[None]])
+  elif collect == "scan":
     def body(s, _):
       a = env.oracle_action(s)
       return env.step(s, a), (env.render(s), env.arm_qpos(s), a)
@@ -66,15 +86,16 @@ def episode(env, rng, goal, length, collect="scan"):
 
 
 @functools.lru_cache(maxsize=8)
-def make_batch_fn(env, length, collect="scan"):
+def make_batch_fn(env, length, collect="scan", frame_stride=1):
   """``fn(seed_key, indices int32[B], goals int32[B, G]) -> dict`` = jit(vmap(episode)).
 
-  Episode ``i`` runs from ``fold_in(seed_key, i)``. Cached per (env, length, collect),
-  so that writing several datasets from one env compiles once.
+  Episode ``i`` runs from ``fold_in(seed_key, i)``. Cached per (env, length, collect,
+  frame_stride), so that writing several datasets from one env compiles once; with
+  ``frame_stride`` k > 1 it renders and returns every k-th frame only (`episode`).
   """
   def batch(key, indices, goals):
     keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(indices)
-    return jax.vmap(lambda k, g: episode(env, k, g, length, collect))(keys, goals)
+    return jax.vmap(lambda k, g: episode(env, k, g, length, collect, frame_stride))(keys, goals)
   return jax.jit(batch)
 
 
@@ -150,41 +171,35 @@ def make_env(env_name, split, resolution, **overrides):
   return registry.make(env_name, height=h, width=w, **overrides)
 
 
-@functools.partial(jax.jit, static_argnums=1)
-def stride_frames(out, frame_stride):
-  """A batch's frames and qpos kept every ``frame_stride``-th step, on the device (so that
-  only the stored frames cross to the host)."""
-  return dict(out, frames=out["frames"][:, ::frame_stride], qpos=out["qpos"][:, ::frame_stride])
-
-
-def lower_batch_fn(env, length, batch_size, goals):
-  """``make_batch_fn(env, length)`` lowered for batches of ``batch_size`` with goals like
-  ``goals`` int[batch_size, G] (the shapes `host_batch` calls it with; only the goals' shape
-  enters the program)."""
+def lower_batch_fn(env, length, batch_size, goals, frame_stride=1):
+  """``make_batch_fn(env, length, frame_stride=frame_stride)`` lowered for batches of
+  ``batch_size`` with goals like ``goals`` int[batch_size, G] (the shapes `host_batch` calls
+  it with; only the goals' shape enters the program)."""
   goals = np.asarray(goals, np.int32)
   if goals.ndim != 2 or goals.shape[0] != batch_size:
     raise ValueError(f"goals of shape {goals.shape}; expected [{batch_size}, goal_size]")
-  return make_batch_fn(env, length).lower(
+  return make_batch_fn(env, length, "scan", frame_stride).lower(
       jax.random.key(0), jnp.zeros((batch_size,), jnp.int32), jnp.asarray(goals))
 
 
-def compile_batch_fn(env, length, batch_size, goals):
+def compile_batch_fn(env, length, batch_size, goals, frame_stride=1):
   """`lower_batch_fn` compiled ahead of time. XLA's compilation releases Python's lock, so
   several tasks' programs compile at once in threads (`compile_batch_fns`)."""
-  return lower_batch_fn(env, length, batch_size, goals).compile()
+  return lower_batch_fn(env, length, batch_size, goals, frame_stride).compile()
 
 
 def compile_batch_fns(jobs, threads=None, processes=0):
-  """{name: compiled batch fn} of ``jobs`` {name: (env, length, batch_size, goals)}
-  (`compile_batch_fn`), compiled in up to ``threads`` threads at once (default: one per job,
-  at most the CPU count); returns (fns, seconds).
+  """{name: compiled batch fn} of ``jobs`` {name: (env, length, batch_size, goals[,
+  frame_stride])} (`compile_batch_fn`), compiled in up to ``threads`` threads at once
+  (default: one per job, at most the CPU count); returns (fns, seconds).
 
   With ``processes`` > 0 (and JAX's persistent compilation cache on), the jobs of built-in
   environments (`registry.BUILTIN`, which a fresh interpreter has) compile first in up to
   that many spawned processes into the cache, while this process lowers them; this process
-  then loads them from the cache. Threads alone did not make 11 CLIPort programs compile at
-  once on a GPU machine: none had finished after 9 minutes, where one alone takes about a
-  minute (BUILD.md section 5). A job a process could not compile compiles here."""
+  then loads them from the cache. On a GPU machine 11 CLIPort programs in threads of one
+  process had none finished after 9 minutes, where processes finished ten in 7.5 minutes (both
+  with the renderer then unrolled over the packing scenes' 288 geoms; BUILD.md section 5). A job
+  a process could not compile compiles here."""
   t0 = time.perf_counter()
   if not jobs:
     return {}, 0.0
@@ -226,10 +241,11 @@ def _spawn_compiles(jobs, processes):
   settings = (cache, float(jax.config.jax_persistent_cache_min_compile_time_secs),
               cpu_linalg.applied())
   futures = {}
-  for name, (env, length, batch_size, goals) in todo.items():
+  for name, (env, length, batch_size, goals, *stride) in todo.items():
     goal_size = int(np.asarray(goals).shape[1])
     futures[name] = pool.submit(_compile_in_process, name, _config_overrides(env.config),
-                                int(length), int(batch_size), goal_size, *settings)
+                                int(length), int(batch_size), goal_size, *settings,
+                                int(stride[0]) if stride else 1)
   return pool, futures
 
 
@@ -259,7 +275,7 @@ def _compile_process_init():
 
 
 def _compile_in_process(name, config, length, batch_size, goal_size, cache, min_compile_s,
-                        xla_linalg):
+                        xla_linalg, frame_stride=1):
   """A spawned process's job: the batch program of built-in env `name` with config overrides
   `config`, compiled into the persistent cache `cache` (lowered as the parent lowers it)."""
   jax.config.update("jax_compilation_cache_dir", cache)
@@ -269,7 +285,8 @@ def _compile_in_process(name, config, length, batch_size, goal_size, cache, min_
     cpu_linalg.use_xla_linalg_on_cpu()
   env = registry.make(name, **config)
   t0 = time.perf_counter()
-  compile_batch_fn(env, length, batch_size, np.zeros((batch_size, goal_size), np.int32))
+  compile_batch_fn(env, length, batch_size, np.zeros((batch_size, goal_size), np.int32),
+                   frame_stride)
   return time.perf_counter() - t0
 
 
@@ -279,9 +296,9 @@ class BatchedEpisodes:
   made again (episode i depends on i alone, so any batching gives the same episodes).
   Holds one batch on the host."""
 
-  def __init__(self, batch_fn, key, goal_fn, batch_size, frame_stride=1):
+  def __init__(self, batch_fn, key, goal_fn, batch_size):
     self._args = (batch_fn, key, goal_fn)
-    self.batch_size, self.frame_stride = int(batch_size), int(frame_stride)
+    self.batch_size = int(batch_size)
     self._lo, self._arrays = 0, None       # the held batch: episodes _lo .. _lo+batch_size-1
     self.batches = 0                       # batches run so far
 
@@ -291,7 +308,7 @@ class BatchedEpisodes:
     while pos < end:
       if self._arrays is None or not self._lo <= pos < self._lo + self.batch_size:
         self._lo = pos
-        self._arrays = host_batch(*self._args, pos, self.batch_size, self.frame_stride)
+        self._arrays = host_batch(*self._args, pos, self.batch_size)
         self.batches += 1
       stop = min(end, self._lo + self.batch_size)
       parts.append({k: v[pos - self._lo:stop - self._lo] for k, v in self._arrays.items()})
@@ -301,13 +318,10 @@ class BatchedEpisodes:
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
-def host_batch(batch_fn, key, goal_fn, start, batch_size, frame_stride=1):
-  """One batch, episodes ``start .. start+batch_size-1``, as numpy arrays; with
-  ``frame_stride`` > 1 their frames and qpos every ``frame_stride``-th step, strided on the
-  device (`stride_frames`)."""
+def host_batch(batch_fn, key, goal_fn, start, batch_size):
+  """One batch, episodes ``start .. start+batch_size-1``, as numpy arrays."""
   idx = np.arange(start, start + batch_size, dtype=np.int32)
   out = batch_fn(key, jnp.asarray(idx), jnp.asarray(goal_fn(idx)))
-  out = stride_frames(out, frame_stride) if frame_stride > 1 else out
   return {k: np.asarray(v) for k, v in jax.device_get(out).items()}
 
 
@@ -350,14 +364,20 @@ def generate(env_name, split, episodes, out_dir, resolution=(48, 64), seed=0, *,
                         writers=writers)
 
 
-def _demo_length_and_split(env, split, frame_stride):
-  """(episode length, split) of the demos of `env`, checked: the env can make demos of its
-  length, `frame_stride` divides it, and None is the env's own split."""
+def check_demo_length(env, frame_stride=1):
+  """The demo episode length of `env`, checked: the env can make demos of its length, and
+  `frame_stride` divides it."""
   length = getattr(env.config, "episode_length", 0)   # a bare scene has none (nor an oracle)
   env.check_demo_length(length)
   if frame_stride < 1 or length % frame_stride:
     raise ValueError(f"frame_stride={frame_stride} must be >= 1 and divide episode_length={length}")
-  return length, (env.config.split if split is None else split)
+  return length
+
+
+def _demo_length_and_split(env, split, frame_stride):
+  """(episode length, split) of the demos of `env`, checked (`check_demo_length`); None is
+  the env's own split."""
+  return check_demo_length(env, frame_stride), (env.config.split if split is None else split)
 
 
 def predicted_episodes(env, split, episodes, seed=0, *, frame_stride=1):
@@ -410,7 +430,7 @@ def write_episodes(env, env_name, split, episodes, out_dir, seed=0, *, batch_siz
   `instruction_width([env])`); ``goal_width`` pads the stored goals with -1 to that many
   columns (recorded with the env's own ``goal_size`` in the manifest's config). ``batch_fn``:
   the env's batch function already compiled (`compile_batch_fn` at ``min(batch_size,
-  episodes)``). ``writers`` threads compress and write shards while the next is generated
+  episodes)`` and this ``frame_stride``: it renders the kept frames only). ``writers`` threads compress and write shards while the next is generated
   (`writer.write_dataset`).
   """
   length, split = _demo_length_and_split(env, split, frame_stride)
@@ -421,7 +441,7 @@ def write_episodes(env, env_name, split, episodes, out_dir, seed=0, *, batch_siz
   goal_fn = demo_goal_fn(env, seed, split)
   env.check_goals(goal_fn(np.arange(batch_size)))   # a task's bad goals fail before the compile
   width = instruction_width([env]) if width is None else width
-  batch_fn = make_batch_fn(env, length) if batch_fn is None else batch_fn
+  batch_fn = make_batch_fn(env, length, "scan", frame_stride) if batch_fn is None else batch_fn
   key = jax.random.key(seed)
   config = {"seed": seed, "env_config": _jsonable(dataclasses.asdict(env.config)),
             "episode_length": length, "compress": compress, "frame_stride": frame_stride}
@@ -432,13 +452,18 @@ def write_episodes(env, env_name, split, episodes, out_dir, seed=0, *, batch_siz
   if goal_width is not None:
     config.update(goal_width=int(goal_width), goal_size=int(env.goal_size))
 
-  batches = BatchedEpisodes(batch_fn, key, goal_fn, batch_size, frame_stride)
+  batches = BatchedEpisodes(batch_fn, key, goal_fn, batch_size)   # renders the kept frames only
+  kept = length // frame_stride + 1
 
   def make_shard(index, n):
     start = index * episodes_per_shard
     arrays = batches.take(start, n)
+    if arrays["frames"].shape[1] != kept:
+      raise ValueError(f"the batch function returned {arrays['frames'].shape[1]} frames per "
+                       f"episode; expected {kept} (frame_stride={frame_stride} of {length} steps: "
+                       "compile it with this frame_stride)")
     return to_shard(arrays, seed, start, 1, instruction=env.instruction, width=width, task=task,
-                    goal_width=goal_width)        # strided on the device already
+                    goal_width=goal_width)
 
   return writer.write_dataset(out_dir, make_shard, env=env_name, split=split, config=config,
                               episodes=episodes, episodes_per_shard=episodes_per_shard,

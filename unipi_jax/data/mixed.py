@@ -139,10 +139,11 @@ def _task_summary(name, m):
 
 
 def compile_tasks(envs, counts, out_dir, seed, split, batch_size, overwrite=False,
-                  processes=0):
+                  processes=0, frame_stride=1):
   """The batch programs of the tasks still to generate (a task whose dataset under
   `out_dir` is complete needs none), compiled at once in threads, or first in up to
-  `processes` processes of their own (`generate.compile_batch_fns`):
+  `processes` processes of their own (`generate.compile_batch_fns`), each rendering every
+  `frame_stride`-th frame only:
   ({task: compiled fn}, seconds)."""
   jobs = {}
   for t, env in envs.items():
@@ -150,10 +151,11 @@ def compile_tasks(envs, counts, out_dir, seed, split, batch_size, overwrite=Fals
     if not overwrite and os.path.exists(os.path.join(part, store.MANIFEST)):
       if store.read_json(os.path.join(part, store.MANIFEST)).get("complete"):
         continue
+    generate.check_demo_length(env, frame_stride)   # before any compile
     bs = min(batch_size, counts[t])
     goals = generate.demo_goal_fn(env, seed, split)(np.arange(bs, dtype=np.int32))
     env.check_goals(goals)               # a task's bad goals fail before any compile
-    jobs[t] = (env, env.config.episode_length, bs, goals)
+    jobs[t] = (env, env.config.episode_length, bs, goals, frame_stride)
   return generate.compile_batch_fns(jobs, processes=processes)
 
 
@@ -197,7 +199,7 @@ def write_mixed(envs, episodes, out_dir, seed=0, *, split=None, batch_size=64,
                                episodes=episodes, episodes_per_shard=episodes_per_shard, specs=None)
     atomic.write_json(path, start, sort_keys=True)
     fns, seconds = compile_tasks(envs, counts, out_dir, seed, split, batch_size, overwrite,
-                                 processes=compile_processes)
+                                 processes=compile_processes, frame_stride=frame_stride)
     if fns and progress:
       print(f"[mixed] compiled the batch programs of {len(fns)} task(s) at once in "
             f"{seconds:.1f} s", flush=True)

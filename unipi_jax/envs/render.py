@@ -22,7 +22,8 @@ Speed design: the nearest hit and its geom id travel together as one int32
 key (depth bits with the id in the low mantissa bits), so finding them is a
 single running integer min over geoms, either a lax.fori_loop over the geoms of
 each type (`method="loop"`, `unroll` tests fused per iteration; the default on
-CPU) or the same min unrolled at trace time (`"unrolled"`, the default on GPU);
+CPU, and on GPU for scenes of many geoms) or the same min unrolled at trace time
+(`"unrolled"`, the default on GPU up to `AUTO_UNROLLED_MAX_GEOMS` traced geoms);
 no [pixels, geoms] tensor is ever built. Range tests are written
 without divisions, so each geom test has one division and one sqrt, each used
 once, and the compiler can fuse it. Only the hit geom is shaded. Geoms welded
@@ -42,6 +43,12 @@ import numpy as np
 from unipi_jax.envs import render_geom as rg
 
 METHODS = ("auto", "loop", "unrolled", "naive", "cull")
+# "auto" unrolls the nearest-hit min on a GPU only for scenes that trace at most this many geoms
+# per frame: the unrolled kernel holds one hit test per geom, and its GPU compile grows with them.
+# A CLIPort packing scene (288 traced geoms, five object slots of 24 objects' parts each) had not
+# compiled its demo program after 8 minutes on an H200, where the block tasks (17-19 geoms) took
+# about a minute (BUILD.md section 5); paint_place traces 20.
+AUTO_UNROLLED_MAX_GEOMS = 32
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,8 +61,10 @@ class RenderConfig:
     camera: name of the MuJoCo camera to render from.
     shadows: cast one shadow ray per pixel towards the first shadow-casting light.
     method: how the nearest hit is found (all give the same image):
-      "auto" (default): "unrolled" when JAX's default backend is a GPU (fastest
-        there; BUILD.md section 5), else "loop" (fastest on CPU);
+      "auto" (default): "unrolled" when JAX's default backend is a GPU and the
+        scene traces at most `AUTO_UNROLLED_MAX_GEOMS` geoms per frame (fastest
+        there; BUILD.md section 5), else "loop" (fastest on CPU, and its compile
+        does not grow with the geoms; `auto_method`);
       "loop": lax.fori_loop over the geoms of each type, the
         running depth key carried in memory; "unrolled": the same running min
         unrolled at trace time (one fused kernel if the compiler keeps it
@@ -198,8 +207,6 @@ def _lights(mj_model, data):
 def make_renderer(mj_model, cfg=RenderConfig()):
   """Static renderer for `mj_model` (fails with ValueError on unsupported content)."""
   cam = _check_model(mj_model, cfg)
-  if cfg.method == "auto":
-    cfg = dataclasses.replace(cfg, method="unrolled" if jax.default_backend() == "gpu" else "loop")
   data = mujoco.MjData(mj_model)
   mujoco.mj_forward(mj_model, data)
   vis = _visible(mj_model, cfg)
@@ -208,6 +215,9 @@ def make_renderer(mj_model, cfg=RenderConfig()):
   kinds = sorted({int(mj_model.geom_type[g]) for g in vis})
   groups = tuple((k, tuple(g for g in vis if mj_model.geom_type[g] == k and g not in static))
                  for k in kinds)
+  if cfg.method == "auto":
+    cfg = dataclasses.replace(cfg, method=auto_method(jax.default_backend(),
+                                                      sum(len(ids) for _, ids in groups)))
   lights = _lights(mj_model, data)
   shadow = next((i for i, l in enumerate(lights) if l[6]), -1) if cfg.shadows else -1
   hl = mj_model.vis.headlight
@@ -232,6 +242,14 @@ def make_renderer(mj_model, cfg=RenderConfig()):
     with jax.ensure_compile_time_eval():  # make_renderer may be first called under jit
       r = _static_maps(r, data, static)
   return r
+
+
+def auto_method(backend, traced_geoms):
+  """The method "auto" resolves to for JAX backend `backend` ("gpu", "cpu", ...) and a scene
+  tracing `traced_geoms` geoms per frame (the visible ones that are not precomputed)."""
+  if traced_geoms < 0:
+    raise ValueError(f"traced_geoms={traced_geoms}; expected >= 0")
+  return "unrolled" if backend == "gpu" and traced_geoms <= AUTO_UNROLLED_MAX_GEOMS else "loop"
 
 
 def _static_maps(r, data, static):
