@@ -20,7 +20,7 @@ nvidia-smi --query-gpu=timestamp,utilization.gpu,memory.used --format=csv,nohead
   >> "$OUT/gpu.log" 2>&1 &
 SMI=$!
 echo "=== render_bench ($(date -u +%H:%M:%S))"
-XLA_PYTHON_CLIENT_PREALLOCATE=false timeout 120 python3 -m unipi_jax.envs.render_bench \
+XLA_PYTHON_CLIENT_PREALLOCATE=false timeout 150 python3 -m unipi_jax.envs.render_bench \
   --env packing-seen-google-objects-seq --batch 4096 --method loop --unroll 1 4 8 --shadows 1 \
   --iters 5 2>&1 | grep '^{' | tee "$OUT/render.jsonl"
 LEFT=$(( BUDGET - ($(date +%s) - T0) - 15 ))
