@@ -30,8 +30,9 @@ def episode(env, rng, goal, length, collect="scan", frame_stride=1):
   scan's outputs; "carry" writes them into buffers carried through the loop at a
   carried step counter (same values; a different XLA program, see BUILD.md).
   ``frame_stride`` k > 1 (with "scan"; k divides T) renders and keeps only the frames and
-  qpos of steps 0, k, 2k, ..., T: the same values as every step's strided, at 1/k of the
-  rendering (an outer scan over the kept steps, an inner one of k control steps).
+  qpos of steps 0, k, 2k, ..., T, at 1/k of the rendering (an outer scan over the kept steps,
+  an inner one of k control steps): on the CPU byte for byte the every-step episode strided
+  (tests/data/test_generate.py); a GPU may fuse the two programs differently.
 
   Returns dict: frames uint8[T/k+1, H, W, 3], actions float32[T, 7], qpos float32[T/k+1, 6]
   (arm joints), goal int32[G], success bool[].
