@@ -205,22 +205,21 @@ def test_the_programs_compiled_at_once_make_the_episodes_one_task_makes(mixed_di
   envs = mixed.make_envs("tiny_turn,tiny_spin", (12, 16))
   counts = mixed.task_episodes(7, list(envs))
   assert mixed.compile_tasks(envs, counts, mixed_dir, 0, None, 3) == ({}, 0.0)
+  # every 4th frame to store: the program renders those only, the same as the dataset's strided
   fns, seconds = mixed.compile_tasks({"tiny_spin": envs["tiny_spin"]}, {"tiny_spin": 2},
-                                     str(tmp_path / "fresh"), 0, None, 3)
+                                     str(tmp_path / "fresh"), 0, None, 3, frame_stride=4)
   assert list(fns) == ["tiny_spin"] and seconds > 0
   import jax
   out = fns["tiny_spin"](jax.random.key(0), np.arange(2, dtype=np.int32),
                          envs["tiny_spin"].demo_goals(0, np.arange(2)))
-  assert out["frames"].shape == (2, 81, 12, 16, 3)
-  # every 4th frame stored: the tasks' programs render those only, and store the same frames
-  strided = str(tmp_path / "s4")
-  generate_data.main(["--task", "tiny_turn,tiny_spin", "--vocab_tasks", "tiny_turn_test",
-                      "--episodes", "7", "--out", strided, "--frame_stride", "4", *ARGS])
-  every, kept = (dataset.DemoDataset.open(d).load() for d in (mixed_dir, strided))
-  assert kept["frames"].shape[1] == 21
-  np.testing.assert_array_equal(kept["frames"], every["frames"][:, ::4])
-  np.testing.assert_array_equal(kept["qpos"], every["qpos"][:, ::4])
-  np.testing.assert_array_equal(kept["actions"], every["actions"])
+  assert out["frames"].shape == (2, 21, 12, 16, 3)
+  every = dataset.DemoDataset.open(os.path.join(mixed_dir, "tasks", "tiny_spin")).load()
+  np.testing.assert_array_equal(out["frames"], every["frames"][:2, ::4])
+  np.testing.assert_array_equal(out["qpos"], every["qpos"][:2, ::4])
+  np.testing.assert_array_equal(out["actions"], every["actions"][:2])
+  with pytest.raises(ValueError, match="frame_stride=3 must be >= 1 and divide episode_length=80"):
+    mixed.compile_tasks({"tiny_spin": envs["tiny_spin"]}, {"tiny_spin": 2},
+                        str(tmp_path / "fresh3"), 0, None, 3, frame_stride=3)
 
 
 def test_predicted_episodes_are_what_training_reads(mixed_dir):
