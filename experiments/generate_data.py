@@ -55,8 +55,9 @@ def parse_args(argv):
   p.add_argument("--compile_processes", type=int, default=0, metavar="N",
                  help="mixed datasets: compile the tasks' programs in up to N processes of "
                       "their own first (through the persistent compilation cache, default "
-                      "~/.cache/unipi_jax/jax_cache); threads alone did not compile 11 tasks at "
-                      "once on a GPU machine. 0: threads")
+                      "~/.cache/unipi_jax/jax_cache), while this one traces them (on a GPU "
+                      "machine's 16 cores, processes compiled the 11 CLIPort tasks where threads "
+                      "did not). 0: threads")
   p.add_argument("--no_progress", action="store_true")
   return p.parse_args(argv)
 

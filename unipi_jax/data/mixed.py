@@ -151,11 +151,11 @@ def compile_tasks(envs, counts, out_dir, seed, split, batch_size, overwrite=Fals
     if not overwrite and os.path.exists(os.path.join(part, store.MANIFEST)):
       if store.read_json(os.path.join(part, store.MANIFEST)).get("complete"):
         continue
-    generate.check_demo_length(env, frame_stride)   # before any compile
+    length = generate.check_demo_length(env, frame_stride)   # before any compile
     bs = min(batch_size, counts[t])
     goals = generate.demo_goal_fn(env, seed, split)(np.arange(bs, dtype=np.int32))
     env.check_goals(goals)               # a task's bad goals fail before any compile
-    jobs[t] = (env, env.config.episode_length, bs, goals, frame_stride)
+    jobs[t] = (env, length, bs, goals, frame_stride)
   return generate.compile_batch_fns(jobs, processes=processes)
 
 
