@@ -233,14 +233,19 @@ def cliport_gpu_config():
   `experiments.generate_data --suite cliport_train` (BUILD.md)."""
   c = _cliport(gpu_config())
   c.evaluate_paused = False          # commands of time_budget_s resume until the budgets
-  c.planner.train.num_steps = 2500
+  # 2500 updates (101 s at 25 updates/s on an H200) gave noisy plans whose objects change
+  # colour or double mid-video and 11.5 / 5.5 / 2.5% on the test tasks (BUILD.md section 5,
+  # "Table 2's UniPi row"); paint_place's gpu run needed 5000+ for its level. About 8 minutes
+  # of an H200: with the cold data stage, two commands of 540 s
+  c.planner.train.num_steps = 12000
   c.data.episodes, c.data.batch = 11 * 512, 512
   # in threads of one process none of the 11 tasks' programs had compiled after 9 minutes on an
   # H200, in 11 processes ten had after 7.5 (both with the renderer unrolled over the packing
   # scenes' geoms, since fixed; BUILD.md section 5)
   c.data.compile_processes = 11
   c.eval.episodes = 200
-  c.eval_reserve_s = 100.0           # three test tasks of 200 scenes each
+  # three test tasks of 200 scenes each: 217 s on an H200, their programs loaded from the cache
+  c.eval_reserve_s = 240.0
   return c
 
 

@@ -32,6 +32,8 @@ def test_one_cell_per_task_with_stderr(workdir, oracle_results):
   out = os.path.join(workdir, "eval_oracle")
   res = json.load(open(os.path.join(out, harness.RESULTS_FILE)))
   assert list(res["tasks"]) == ["tiny_turn_test", "tiny_spin"]
+  # the settings name the tasks (a suite or comma-separated string resolved), not its letters
+  assert res["settings"]["tasks"] == ["tiny_turn_test", "tiny_spin"]
   for task in res["tasks"]:
     cell = res["tasks"][task]
     assert cell["success"] == {"successes": 3, "episodes": 3, "mean": 100.0, "stderr": 0.0,

@@ -385,7 +385,7 @@ def evaluate_tasks(workdir: str, options: Options = Options(), *, tasks, policy:
         settings=settings, max_videos=max_videos, title=f"{title}: task completion on {task}")
   results = harness.write_tasks_report(
       per_task, out_dir, title=f"{title}: task completion per task",
-      settings={"policy": policy, "tasks": list(tasks), "episodes_per_task": episodes,
+      settings={"policy": policy, "tasks": list(envs), "episodes_per_task": episodes,
                 "seed": seed})
   results["videos"] = {t: [dict(v, file=f"{t}/{v['file']}") for vs in r["videos"].values()
                            for v in vs] for t, r in per_task.items()}
