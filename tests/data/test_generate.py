@@ -119,3 +119,30 @@ def test_a_batch_larger_than_a_shard_is_made_once():
   np.testing.assert_array_equal(np.concatenate([g["goal"] for g in got])[:, 1], -np.arange(10))
   again = eps.take(3, 4)                                     # back before the held batch
   assert calls == [0, 5, 3] and again["frames"][:, 0, 0].tolist() == [3, 4, 5, 6]
+
+
+def test_the_next_batch_is_dispatched_before_the_current_one_is_copied(monkeypatch):
+  """With `end`, batch k+1 goes to the device before batch k is copied to the host; the
+  episodes are those made without prefetching, and nothing is made past `end`."""
+  events = []
+
+  def batch_fn(key, idx, goals):
+    events.append(f"make {int(idx[0])}")
+    return {"frames": jnp.broadcast_to(idx[:, None, None], (idx.shape[0], 3, 1)).astype(jnp.uint8),
+            "goal": goals}
+
+  to_host = generate.to_host
+  monkeypatch.setattr(generate, "to_host",
+                      lambda out: events.append(f"copy {int(out['goal'][0, 0])}") or to_host(out))
+  goal_fn = lambda idx: np.stack([idx, -idx], 1).astype(np.int32)
+  eps = generate.BatchedEpisodes(batch_fn, None, goal_fn, batch_size=4, end=10)
+  got = np.concatenate([eps.take(s, 2)["frames"][:, 0, 0] for s in range(0, 10, 2)])
+  np.testing.assert_array_equal(got, np.arange(10))
+  assert events == ["make 0", "make 4", "copy 0", "make 8", "copy 4", "copy 8"]
+  assert (eps.batches, eps.prefetched) == (3, 2)
+  # a jump elsewhere drops the batch made ahead (8 .. 11 is not what is asked for)
+  eps = generate.BatchedEpisodes(batch_fn, None, goal_fn, batch_size=4, end=10)
+  events.clear()
+  assert eps.take(2, 1)["frames"][0, 0, 0] == 2 and eps.take(9, 1)["frames"][0, 0, 0] == 9
+  assert events == ["make 2", "make 6", "copy 2", "make 9", "copy 9"]
+  assert (eps.batches, eps.prefetched) == (3, 0)

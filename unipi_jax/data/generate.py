@@ -174,7 +174,7 @@ def make_env(env_name, split, resolution, **overrides):
 
 def lower_batch_fn(env, length, batch_size, goals, frame_stride=1):
   """``make_batch_fn(env, length, frame_stride=frame_stride)`` lowered for batches of
-  ``batch_size`` with goals like ``goals`` int[batch_size, G] (the shapes `host_batch` calls
+  ``batch_size`` with goals like ``goals`` int[batch_size, G] (the shapes `dispatch_batch` calls
   it with; only the goals' shape enters the program)."""
   goals = np.asarray(goals, np.int32)
   if goals.ndim != 2 or goals.shape[0] != batch_size:
@@ -292,25 +292,47 @@ def _compile_in_process(name, config, length, batch_size, goal_size, cache, min_
 
 
 class BatchedEpisodes:
-  """Episodes by index range, generated in whole batches of ``batch_size`` (`host_batch`):
+  """Episodes by index range, generated in whole batches of ``batch_size`` (`dispatch_batch`):
   a batch larger than a shard serves the next shards from its surplus instead of being
   made again (episode i depends on i alone, so any batching gives the same episodes).
-  Holds one batch on the host."""
+  Holds one batch on the host.
 
-  def __init__(self, batch_fn, key, goal_fn, batch_size):
+  With ``end`` (the episodes stop there), the batch after the one just made is dispatched
+  before that one is copied to the host: the device makes it while the host copies, packs
+  and writes the current one (two batches' outputs are on the device at once). A prefetched
+  batch that is not the next one asked for is dropped and made again where asked."""
+
+  def __init__(self, batch_fn, key, goal_fn, batch_size, end=None):
     self._args = (batch_fn, key, goal_fn)
     self.batch_size = int(batch_size)
+    self._end = end
     self._lo, self._arrays = 0, None       # the held batch: episodes _lo .. _lo+batch_size-1
-    self.batches = 0                       # batches run so far
+    self._ahead = None                     # (start, device outputs) dispatched ahead
+    self.batches = 0                       # batches dispatched so far
+    self.prefetched = 0                    # of which were dispatched ahead and used
+
+  def _dispatch(self, start):
+    self.batches += 1
+    return dispatch_batch(*self._args, start, self.batch_size)
+
+  def _make(self, pos):
+    if self._ahead is not None and self._ahead[0] == pos:
+      out, self.prefetched = self._ahead[1], self.prefetched + 1
+    else:
+      out = self._dispatch(pos)
+    self._ahead = None
+    nxt = pos + self.batch_size
+    if self._end is not None and nxt < self._end:
+      self._ahead = (nxt, self._dispatch(nxt))   # runs while `out` is copied out
+    return to_host(out)
 
   def take(self, start, count):
     """Episodes ``start .. start+count-1`` as numpy arrays."""
     parts, pos, end = [], start, start + count
     while pos < end:
       if self._arrays is None or not self._lo <= pos < self._lo + self.batch_size:
-        self._lo = pos
-        self._arrays = host_batch(*self._args, pos, self.batch_size)
-        self.batches += 1
+        self._arrays = None                # the held batch goes before the next one lands
+        self._lo, self._arrays = pos, self._make(pos)
       stop = min(end, self._lo + self.batch_size)
       parts.append({k: v[pos - self._lo:stop - self._lo] for k, v in self._arrays.items()})
       pos = stop
@@ -319,10 +341,15 @@ class BatchedEpisodes:
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
-def host_batch(batch_fn, key, goal_fn, start, batch_size):
-  """One batch, episodes ``start .. start+batch_size-1``, as numpy arrays."""
+def dispatch_batch(batch_fn, key, goal_fn, start, batch_size):
+  """One batch, episodes ``start .. start+batch_size-1``, dispatched: its device outputs,
+  not waited for."""
   idx = np.arange(start, start + batch_size, dtype=np.int32)
-  out = batch_fn(key, jnp.asarray(idx), jnp.asarray(goal_fn(idx)))
+  return batch_fn(key, jnp.asarray(idx), jnp.asarray(goal_fn(idx)))
+
+
+def to_host(out):
+  """A batch's device outputs as numpy arrays (waits for them)."""
   return {k: np.asarray(v) for k, v in jax.device_get(out).items()}
 
 
@@ -453,7 +480,8 @@ def write_episodes(env, env_name, split, episodes, out_dir, seed=0, *, batch_siz
   if goal_width is not None:
     config.update(goal_width=int(goal_width), goal_size=int(env.goal_size))
 
-  batches = BatchedEpisodes(batch_fn, key, goal_fn, batch_size)   # renders the kept frames only
+  # renders the kept frames only; the next batch is made while this one is written
+  batches = BatchedEpisodes(batch_fn, key, goal_fn, batch_size, end=episodes)
   kept = length // frame_stride + 1
 
   def make_shard(index, n):
