@@ -1,9 +1,14 @@
 """Demo generation throughput: episodes/s and frames/s of jit(vmap(reset, oracle, step, render)).
 
 GPU:  python -m experiments.benchmark data --batch 1024,4096,8192 --reps 3
+      python -m experiments.benchmark data --task cliport_train --batch 4096 --frame_stride 4
 CPU:  python -m experiments.benchmark data --tiny
-Each row times whole batches of full episodes (rendering every frame) after a
-compile call, and extrapolates the time 200k episodes would take.
+Each row times whole batches of full episodes (rendering every `--frame_stride`-th frame,
+as a strided dataset stores them) after a compile call, on the device alone (no copy to the
+host, no writing), and extrapolates the time 200k episodes would take. `--task` takes a
+task, tasks separated by commas, or a suite (`unipi_jax.envs.suites`); with several tasks a
+last row per batch size gives the mixed dataset's rate, the tasks sharing the episodes evenly
+(the tasks' time per episode averaged: a harmonic mean of their rates).
 """
 import sys
 import time
@@ -13,11 +18,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from unipi_jax.data import generate
+from unipi_jax.envs import suites
 
 
 def add_args(p):
-  p.add_argument("--task", default="paint_place")
-  p.add_argument("--split", default="seen")
+  p.add_argument("--task", default="paint_place",
+                 help="a task, tasks separated by commas, or a suite (e.g. cliport_train)")
+  p.add_argument("--split", default="",
+                 help="a split every task has (paint_place: seen, novel, all); default: each "
+                      "task's own (paint_place: seen)")
+  p.add_argument("--frame_stride", type=int, default=1,
+                 help="render and return every k-th frame only (generate_data --frame_stride)")
   p.add_argument("--resolution", default="48x64")
   p.add_argument("--batch", default="1024,4096", help="comma-separated batch sizes")
   p.add_argument("--reps", type=int, default=3, help="timed batches per batch size")
@@ -72,27 +83,52 @@ def oracle_success(args):
 def main(args):
   if args.oracle_success:
     return oracle_success(args)
+  if args.frame_stride < 1:
+    raise ValueError(f"--frame_stride {args.frame_stride}; expected >= 1")
   batches = [8] if args.tiny else [int(b) for b in str(args.batch).split(",")]
   reps = 1 if args.tiny else args.reps
-  env = generate.make_env(args.task, args.split, generate.parse_resolution(args.resolution))
-  length = env.config.episode_length
-  batch_fn = generate.make_batch_fn(env, length, args.collect)
-  key = jax.random.key(0)
-  goal_fn = lambda idx: env.demo_goals(0, idx)
+  tasks = suites.resolve(args.task)
+  resolution = generate.parse_resolution(args.resolution)
+  split = args.split or None
+  envs = {t: generate.make_env(t, split, resolution) for t in tasks}
+  lengths = {t: generate.check_demo_length(env, args.frame_stride) for t, env in envs.items()}
   rows = []
   for b in batches:
-    compile_s, _ = _time_batch(batch_fn, key, goal_fn, b, reps)
-    times, succ = [], []
-    for r in range(reps):
-      dt, out = _time_batch(batch_fn, key, goal_fn, b, r)
-      times.append(dt)
-      succ.append(np.asarray(out["success"]))
-    dt = float(np.median(times))
-    eps = b / dt
-    rows.append({"task": args.task, "resolution": args.resolution, "batch": b,
-                 "steps": length, "first_call_s": compile_s, "batch_s": dt, "episodes_per_s": eps,
-                 "frames_per_s": eps * (length + 1), "oracle_success": float(np.concatenate(succ).mean()),
-                 "collect": args.collect,
-                 f"est_s_for_{args.target_episodes}": args.target_episodes / eps,
-                 "device": jax.devices()[0].device_kind})
+    per_task = []
+    for t, env in envs.items():
+      length = lengths[t]
+      batch_fn = generate.make_batch_fn(env, length, args.collect, args.frame_stride)
+      key = jax.random.key(0)
+      goal_fn = generate.demo_goal_fn(env, 0)
+      compile_s, _ = _time_batch(batch_fn, key, goal_fn, b, reps)
+      times, succ = [], []
+      for r in range(reps):
+        dt, out = _time_batch(batch_fn, key, goal_fn, b, r)
+        times.append(dt)
+        succ.append(np.asarray(out["success"]))
+      dt = float(np.median(times))
+      eps = b / dt
+      kept = length // args.frame_stride + 1
+      per_task.append(eps)
+      rows.append({"task": t, "resolution": args.resolution, "batch": b, "steps": length,
+                   "frame_stride": args.frame_stride, "first_call_s": compile_s, "batch_s": dt,
+                   "episodes_per_s": eps, "frames_per_s": eps * kept,
+                   "oracle_success": float(np.concatenate(succ).mean()), "collect": args.collect,
+                   f"est_s_for_{args.target_episodes}": args.target_episodes / eps,
+                   "device": jax.devices()[0].device_kind})
+    if len(tasks) > 1:
+      eps = mixed_rate(per_task)
+      rows.append({"task": f"mixed ({len(tasks)} tasks)", "resolution": args.resolution,
+                   "batch": b, "frame_stride": args.frame_stride, "episodes_per_s": eps,
+                   f"est_s_for_{args.target_episodes}": args.target_episodes / eps,
+                   "device": jax.devices()[0].device_kind})
   return rows
+
+
+def mixed_rate(rates):
+  """Episodes/s of a dataset whose episodes the tasks share evenly, from each task's rate:
+  n / sum(1 / rate)."""
+  rates = [float(r) for r in rates]
+  if not rates or min(rates) <= 0:
+    raise ValueError(f"rates {rates}; expected positive episodes/s, one per task")
+  return len(rates) / sum(1.0 / r for r in rates)
