@@ -179,8 +179,9 @@ class _CacheSavings:
     monitoring.unregister_event_duration_listener(self._listen)
 
 
-def stage_train(c, workdir, kind, deadline=None, overwrite=False):
-  """Trains `kind`; with `deadline` (time.time()) it may stop early at a checkpoint."""
+def stage_train(c, workdir, kind, deadline=None, overwrite=False, train_until=None):
+  """Trains `kind`; with `deadline` (time.time()) it may stop early at a checkpoint (with
+  `train_until`, later, short of its last update: `train_and_evaluate`)."""
   config = training_config(c, kind, os.path.join(workdir, workdir_lib.DATA))
   waited = time.perf_counter()
   if kind in compile_order(c) and wait_for_compiled(workdir, kind):
@@ -188,7 +189,7 @@ def stage_train(c, workdir, kind, deadline=None, overwrite=False):
           f"(waited {time.perf_counter() - waited:.0f} s for them)", flush=True)
   with _CacheSavings() as saved:
     state = train_and_evaluate(config, os.path.join(workdir, kind), overwrite=overwrite,
-                               deadline=deadline)
+                               deadline=deadline, train_until=train_until)
   steps = int(state.step)
   return _record(workdir, kind, {"dir": os.path.join(workdir, kind), "steps": steps,
                                  "num_steps": int(config.train.num_steps),
@@ -204,6 +205,9 @@ COMPILE_ORDER = ("planner", "idm", "tsr")
 COMPILE_MEMORY_FRACTION = 0.25
 # how long the evaluation waits for the train_compile process to finish its programs
 COMPILE_WAIT_S = 600.0
+# what a command whose models train on past the deadline (`run`) leaves at the end of its
+# budget: the checkpoint saves, the processes' exit
+TRAIN_ON_MARGIN_S = 30.0
 
 
 def persistent_cache():
@@ -497,7 +501,7 @@ def child_env(fraction=None):
 
 
 def start_stage_process(c, workdir, name, overrides, kind, fraction=None, deadline=None,
-                        overwrite=False):
+                        overwrite=False, train_until=None):
   """Starts `--stage KIND` in a child process logging to DIR/KIND.log; returns (Popen, log).
 
   The child allocates accelerator memory on demand, capped at `fraction` of it when given
@@ -509,6 +513,7 @@ def start_stage_process(c, workdir, name, overrides, kind, fraction=None, deadli
     env["XLA_FLAGS"] = " ".join(f for f in (env.get("XLA_FLAGS", ""), c.data.xla_flags) if f)
   cmd = [sys.executable, "-m", "experiments.reproduce", "--workdir", workdir, "--config", name,
          *(["--deadline", repr(deadline)] if deadline else []),
+         *(["--train_until", repr(train_until)] if train_until else []),
          *(["--overwrite"] if overwrite else []), *([] if cache else ["--no_compile_cache"]),
          "--stage", kind, *overrides]
   log = open(os.path.join(workdir, f"{kind}.log"), "w")
@@ -517,7 +522,7 @@ def start_stage_process(c, workdir, name, overrides, kind, fraction=None, deadli
 
 
 def run_stage_processes(workdir, name, overrides, kinds, optional=(), deadline=None,
-                        overwrite=False, memory_total=0.9):
+                        overwrite=False, memory_total=0.9, train_until=None):
   """Runs `--stage KIND` for every kind in its own process, all at once; waits for all.
 
   Each child logs to DIR/KIND.log, allocates accelerator memory on demand
@@ -538,7 +543,7 @@ def run_stage_processes(workdir, name, overrides, kinds, optional=(), deadline=N
   fractions = ({} if "XLA_PYTHON_CLIENT_MEM_FRACTION" in os.environ
                else memory_fractions(kinds, total=memory_total))
   procs = {kind: start_stage_process(c, workdir, name, overrides, kind, fractions.get(kind),
-                                     deadline, overwrite) for kind in kinds}
+                                     deadline, overwrite, train_until) for kind in kinds}
   failed, running = [], dict(procs)
   try:
     _wait_stages(workdir, running, failed, optional)
@@ -794,9 +799,12 @@ def run(workdir, name="quick", overrides=(), time_budget=None, evaluate_paused=N
 
   With `time_budget` (seconds, > 0), training stops at a checkpoint once the
   command has run for `time_budget - c.eval_reserve_s` seconds; the command
-  then skips the evaluation and returns None, and rerunning it continues. With
+  then skips the evaluation and returns None, and rerunning it continues. A model
+  that has not finished by then trains on until `TRAIN_ON_MARGIN_S` before the
+  budget's end, short of its last update (this command cannot evaluate it; the
+  next makes that update and evaluates), unless the redraw stage follows. With
   `evaluate_paused` it evaluates the paused models instead (the report gives
-  each model's updates out of its budget). Either left None takes the config's
+  each model's updates out of its budget), so training stops at the deadline. Either left None takes the config's
   `time_budget_s` / `evaluate_paused` (the `gpu` config: the 10-minute run).
   """
   t_start = time.time()
@@ -818,6 +826,11 @@ def run(workdir, name="quick", overrides=(), time_budget=None, evaluate_paused=N
   redraw_deadline = t_start + time_budget - c.eval_reserve_s if time_budget > 0 else None
   deadline = (redraw_deadline - (c.redraw.reserve_s if redraw_on(c) and evaluate_paused else 0)
               if time_budget > 0 else None)
+  # a command that evaluates finished models only (and redraws none after training) cannot
+  # evaluate a model still short of its updates at the deadline: that one trains on to the
+  # budget's end, short of its last update, which the next command makes before evaluating
+  train_until = (max(deadline, t_start + time_budget - TRAIN_ON_MARGIN_S)
+                 if time_budget > 0 and not evaluate_paused and not redraw_on(c) else None)
   stages, seconds, t_all = {}, {}, time.perf_counter()
   trained = train_stages(c)
   plan = (["data"] + (["train"] if c.parallel_train else list(trained))
@@ -825,7 +838,7 @@ def run(workdir, name="quick", overrides=(), time_budget=None, evaluate_paused=N
   compiler = []    # (Popen, log) of the train_compile process, started with the data stage
   try:
     return _run_stages(c, workdir, name, overrides, plan, stages, seconds, t_all, deadline,
-                       redraw_deadline, evaluate_paused, overwrite, compiler)
+                       redraw_deadline, evaluate_paused, overwrite, compiler, train_until)
   finally:
     if compiler:   # its programs are in the cache; a later command recompiles what it left
       stop_processes([compiler[0][0]])
@@ -844,7 +857,7 @@ def _compile_records(workdir):
 
 
 def _run_stages(c, workdir, name, overrides, plan, stages, seconds, t_all, deadline,
-                redraw_deadline, evaluate_paused, overwrite, compiler):
+                redraw_deadline, evaluate_paused, overwrite, compiler, train_until=None):
   trained = train_stages(c)
   for stage in plan:
     t0 = time.perf_counter()
@@ -886,9 +899,9 @@ def _run_stages(c, workdir, name, overrides, plan, stages, seconds, t_all, deadl
       total = 0.9 - (COMPILE_MEMORY_FRACTION if compiler else 0.0)
       stages.update(run_stage_processes(workdir, name, overrides, trained + extra,
                                         optional=extra, deadline=deadline, overwrite=overwrite,
-                                        memory_total=total))
+                                        memory_total=total, train_until=train_until))
     else:
-      stages[stage] = stage_train(c, workdir, stage, deadline, overwrite)
+      stages[stage] = stage_train(c, workdir, stage, deadline, overwrite, train_until)
     seconds[stage] = time.perf_counter() - t0
     print(f"[reproduce] {stage} done in {seconds[stage]:.0f} s", flush=True)
     paused = [k for k in trained if k in stages and not stages[k].get("complete", True)]
@@ -934,6 +947,7 @@ def parse_args(argv):
   p.add_argument("--overwrite", action="store_true",
                  help="start afresh: the data and training stages replace what DIR holds")
   p.add_argument("--deadline", type=float, default=None, help=argparse.SUPPRESS)
+  p.add_argument("--train_until", type=float, default=None, help=argparse.SUPPRESS)
   p.add_argument("--no_compile_cache", action="store_true",
                  help="do not keep XLA compilations in DIR/.jax_cache (reused when resuming)")
   a, rest = p.parse_known_args(argv)
@@ -959,7 +973,7 @@ def main(argv=None):
       return stage_train_compile(c, a.workdir)
     if a.stage == REDRAW:
       return stage_redraw(c, a.workdir, a.deadline, a.overwrite)
-    return stage_train(c, a.workdir, a.stage, a.deadline, a.overwrite)
+    return stage_train(c, a.workdir, a.stage, a.deadline, a.overwrite, a.train_until)
   return run(a.workdir, a.config, overrides, a.time_budget, a.evaluate_paused, a.overwrite)
 
 

@@ -235,9 +235,10 @@ def cliport_gpu_config():
   c.evaluate_paused = False          # commands of time_budget_s resume until the budgets
   # 2500 updates (101 s at 25 updates/s on an H200) gave noisy plans whose objects change
   # colour or double mid-video and 11.5 / 5.5 / 2.5% on the test tasks (BUILD.md section 5,
-  # "Table 2's UniPi row"); paint_place's gpu run needed 5000+ for its level. About 8 minutes
-  # of an H200: with the cold data stage, two commands of 540 s
-  c.planner.train.num_steps = 12000
+  # "The CLIPort suite on the GPU"); paint_place's gpu run needed 5000+ for its level. 8000
+  # (the gpu run's), about 5.5 minutes of an H200: two commands of 540 s with the cold data
+  # stage (the first trains on past its deadline, as it cannot evaluate; `reproduce.run`)
+  c.planner.train.num_steps = 8000
   c.data.episodes, c.data.batch = 11 * 512, 512
   # in threads of one process none of the 11 tasks' programs had compiled after 9 minutes on an
   # H200, in 11 processes ten had after 7.5 (both with the renderer unrolled over the packing

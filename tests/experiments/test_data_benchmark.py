@@ -10,14 +10,14 @@ from experiments.benchmarks import data
 
 def test_rows_per_task_and_the_mixed_rate(tiny_tasks, tmp_path):
   out = tmp_path / "rows.jsonl"
-  benchmark.main(["data", "--task", "tiny_turn,tiny_spin", "--resolution", "12x16", "--batch", "2",
-                  "--reps", "1", "--frame_stride", "2", "--json", str(out)])
+  # the programs of test_mixed's and test_multitask's datasets (batch 3 at 12x16): cached
+  benchmark.main(["data", "--task", "tiny_turn,tiny_spin", "--resolution", "12x16", "--batch", "3",
+                  "--reps", "1", "--frame_stride", "1", "--json", str(out)])
   rows = [json.loads(x) for x in open(out)]
   assert [r["task"] for r in rows] == ["tiny_turn", "tiny_spin", "mixed (2 tasks)"]
   for r in rows[:2]:
-    assert r["batch"] == 2 and r["frame_stride"] == 2 and r["oracle_success"] == 1.0
-    # the stored frames: every 2nd of steps + 1
-    assert r["frames_per_s"] == pytest.approx(r["episodes_per_s"] * (r["steps"] // 2 + 1))
+    assert r["batch"] == 3 and r["frame_stride"] == 1 and r["oracle_success"] == 1.0
+    assert r["frames_per_s"] == pytest.approx(r["episodes_per_s"] * (r["steps"] + 1))
   a, b = rows[0]["episodes_per_s"], rows[1]["episodes_per_s"]
   assert rows[2]["episodes_per_s"] == pytest.approx(2 / (1 / a + 1 / b))
 

@@ -17,8 +17,9 @@ def fake_stages(monkeypatch):
     return reproduce._record(workdir, "data", {"dir": workdir, "episodes": 1,
                                                "oracle_success_rate": 1.0})
 
-  def stage_train(c, workdir, kind, deadline=None, overwrite=False):
+  def stage_train(c, workdir, kind, deadline=None, overwrite=False, train_until=None):
     calls["train"].append((kind, deadline))
+    calls.setdefault("until", []).append(train_until)
     total = int(c[kind]["train"]["num_steps"])
     # with a deadline each command gets through 5 updates; without one, all of them
     steps[kind] = min(total, steps[kind] + 5) if deadline else total
@@ -45,6 +46,10 @@ def test_budget_pauses_training_and_the_rerun_continues(tmp_path, fake_stages):
   c = reproduce.load_config("quick")
   deadline = fake_stages["train"][0][1]
   assert t0 + 600.0 - c.eval_reserve_s <= deadline <= time.time() + 600.0 - c.eval_reserve_s
+  # no evaluation after the deadline without --evaluate_paused: unfinished models train on
+  # to the budget's end less the margin
+  until = fake_stages["until"][0]
+  assert until - deadline == pytest.approx(c.eval_reserve_s - reproduce.TRAIN_ON_MARGIN_S, abs=1e-6)
   with pytest.raises(RuntimeError, match="evaluation was reached"):  # planner finishes now
     reproduce.run(str(tmp_path), "quick", sets, time_budget=600.0)
   assert fake_stages["eval"] == 1
@@ -58,6 +63,7 @@ def test_evaluate_paused_evaluates_what_training_reached(tmp_path, fake_stages):
   with pytest.raises(RuntimeError, match="evaluation was reached"):
     reproduce.run(str(tmp_path), "quick", sets, time_budget=600.0, evaluate_paused=True)
   assert fake_stages["eval"] == 1
+  assert fake_stages["until"] == [None, None, None]   # it evaluates: training stops at the deadline
   planner = reproduce.json.load(open(workdir.stage_record(str(tmp_path), "planner")))
   assert planner == {"dir": str(tmp_path), "steps": 5, "num_steps": 10, "complete": False}
 
@@ -106,12 +112,13 @@ def test_programs_compile_ahead_only_into_a_persistent_cache(tmp_path, monkeypat
     def close(self):
       pass
 
-  def start(c, workdir, name, overrides, kind, fraction=None, deadline=None, overwrite=False):
+  def start(c, workdir, name, overrides, kind, fraction=None, deadline=None, overwrite=False,
+            train_until=None):
     started.append(kind)
     return Proc(), Log()
 
   def run_procs(workdir, name, overrides, kinds, optional=(), deadline=None, overwrite=False,
-                memory_total=0.9):
+                memory_total=0.9, train_until=None):
     ran.append(tuple(kinds))
     return {k: {"dir": workdir, "steps": 1, "num_steps": 1, "complete": True, "episodes": 1,
                 "oracle_success_rate": 1.0} for k in kinds}

@@ -1,6 +1,7 @@
 """The training loop: resume reproduces an uninterrupted run; the NaN guard; logs."""
 import json
 import os
+import time
 
 import imageio.v3 as iio
 import jax
@@ -77,6 +78,28 @@ def test_deadline_stops_at_a_checkpoint_and_the_rerun_finishes(tmp_path, helpers
   done = train_and_evaluate(_cfg(helpers, 4), str(tmp_path / "run"), model=_model(helpers),
                             episodes=data)
   assert int(done.step) == 4
+
+
+def test_past_the_deadline_a_run_trains_on_until_train_until_short_of_its_last_update(
+    tmp_path, helpers):
+  data, run = helpers.episodes(), str(tmp_path / "run")
+  now = time.time()
+  kw = dict(model=_model(helpers), episodes=data)
+  # the deadline has passed, train_until is far: on to step 3 of 4, not 4
+  assert int(train_and_evaluate(_cfg(helpers, 4), run, deadline=now - 1, train_until=now + 600,
+                                **kw).step) == 3
+  assert checkpoint.make_manager(run, _cfg(helpers, 4)).latest_step() == 3
+  # a command that starts past its deadline at step 3 leaves the last update to the next one
+  assert int(train_and_evaluate(_cfg(helpers, 4), run, deadline=now - 1, train_until=now + 600,
+                                **kw).step) == 3
+  # train_until passed too: one update, as a plain deadline (from step 0 of a fresh run)
+  assert int(train_and_evaluate(_cfg(helpers, 4), str(tmp_path / "b"), deadline=now - 2,
+                                train_until=now - 1, **kw).step) == 1
+  assert int(train_and_evaluate(_cfg(helpers, 4), run, **kw).step) == 4
+  with pytest.raises(ValueError, match="train_until=1.0 with deadline=2.0; expected a deadline"):
+    train_and_evaluate(_cfg(helpers, 4), run, deadline=2.0, train_until=1.0, **kw)
+  with pytest.raises(ValueError, match="train_until=1.0 with deadline=None"):
+    train_and_evaluate(_cfg(helpers, 4), run, train_until=1.0, **kw)
 
 
 def test_warm_start_from_exported_params(tmp_path, helpers):

@@ -303,7 +303,7 @@ def _start(config, workdir, overwrite, model, episodes):
 
 
 def train_and_evaluate(config, workdir, *, overwrite=False, model=None, episodes=None,
-                       deadline=None):
+                       deadline=None, train_until=None):
   """Trains `config.kind` in `workdir` up to `config.train.num_steps`; returns the final state.
 
   Resumes from the newest checkpoint that restores when the workdir holds the
@@ -313,13 +313,20 @@ def train_and_evaluate(config, workdir, *, overwrite=False, model=None, episodes
   second writer). Raises NonFiniteError (naming the step) if the loss or
   gradient norm becomes NaN/Inf. With `deadline` (a `time.time()` value), stops
   at the first step past it, after saving a checkpoint there (the returned
-  state's step is then below `train.num_steps`; rerunning continues).
+  state's step is then below `train.num_steps`; rerunning continues). With
+  `train_until` too (a later time), a run past `deadline` trains on until then, but
+  does not finish: it stops at `num_steps - 1` at the latest. A command that evaluates
+  only finished runs then uses its whole budget: it has no time to evaluate after the
+  deadline, and the next command makes the last update and evaluates.
   """
+  if train_until is not None and (deadline is None or train_until < deadline):
+    raise ValueError(f"train_until={train_until!r} with deadline={deadline!r}; expected a "
+                     "deadline no later than train_until")
   with locks.DirLock(workdir, "training workdir"):
-    return _train(config, workdir, overwrite, model, episodes, deadline)
+    return _train(config, workdir, overwrite, model, episodes, deadline, train_until)
 
 
-def _train(config, workdir, overwrite, model, episodes, deadline=None):
+def _train(config, workdir, overwrite, model, episodes, deadline=None, train_until=None):
   run, data_id = _start(config, workdir, overwrite, model, episodes)
   manager = checkpoint.make_manager(workdir, config)
   state, _, manager = initial_state(run, manager, data_id)
@@ -331,6 +338,10 @@ def _train(config, workdir, overwrite, model, episodes, deadline=None):
   t0, n0 = time.perf_counter(), start
   try:
     for step in range(start, tc.num_steps):
+      if train_until is not None and step == start == tc.num_steps - 1 and time.time() >= deadline:
+        print(f"[train] {config.kind}: left at step {start} of {tc.num_steps} (time budget: "
+              "the last update and the evaluation are the next command's)", flush=True)
+        break
       state, metrics = step_fn(state, *args_fn(step))
       buffer.add(step, metrics)
       bar.update(1)
@@ -346,6 +357,8 @@ def _train(config, workdir, overwrite, model, episodes, deadline=None):
         writer.write(done, means)
         bar.set_postfix(loss=f"{means['loss']:.4g}")
       late = deadline is not None and time.time() >= deadline and done < tc.num_steps
+      if late and train_until is not None:   # on to train_until, short of the last update
+        late = time.time() >= train_until or done >= tc.num_steps - 1
       if save or late:
         checkpoint.save(manager, state, config, data_position(config, done, run.inputs, data_id))
       if late:  # a time budget ran out: stop at a checkpoint; rerunning resumes from it
