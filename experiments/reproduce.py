@@ -804,8 +804,9 @@ def run(workdir, name="quick", overrides=(), time_budget=None, evaluate_paused=N
   budget's end, short of its last update (this command cannot evaluate it; the
   next makes that update and evaluates), unless the redraw stage follows. With
   `evaluate_paused` it evaluates the paused models instead (the report gives
-  each model's updates out of its budget), so training stops at the deadline. Either left None takes the config's
-  `time_budget_s` / `evaluate_paused` (the `gpu` config: the 10-minute run).
+  each model's updates out of its budget), so training stops at the deadline.
+  Either left None takes the config's `time_budget_s` / `evaluate_paused` (the
+  `gpu` config: the 10-minute run).
   """
   t_start = time.time()
   c = load_config(name, overrides)
