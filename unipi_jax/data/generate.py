@@ -458,8 +458,9 @@ def write_episodes(env, env_name, split, episodes, out_dir, seed=0, *, batch_siz
   `instruction_width([env])`); ``goal_width`` pads the stored goals with -1 to that many
   columns (recorded with the env's own ``goal_size`` in the manifest's config). ``batch_fn``:
   the env's batch function already compiled (`compile_batch_fn` at ``min(batch_size,
-  episodes)`` and this ``frame_stride``: it renders the kept frames only). ``writers`` threads compress and write shards while the next is generated
-  (`writer.write_dataset`).
+  episodes)`` and this ``frame_stride``: it renders the kept frames only). ``writers``
+  threads compress and write shards while the next batch is made (`writer.write_dataset`,
+  `BatchedEpisodes` with ``end``).
   """
   length, split = _demo_length_and_split(env, split, frame_stride)
   writer.check_writers(writers)
