@@ -236,7 +236,7 @@ def cliport_gpu_config():
   # 2500 updates (101 s at 25 updates/s on an H200) gave noisy plans whose objects change
   # colour or double mid-video and 11.5 / 5.5 / 2.5% on the test tasks (BUILD.md section 5,
   # "The CLIPort suite on the GPU"); paint_place's gpu run needed 5000+ for its level. 8000
-  # (the gpu run's), about 5.5 minutes of an H200: two commands of 540 s with the cold data
+  # (the gpu run's), about 5.5 minutes at that rate (estimated): two commands of 540 s with the cold data
   # stage (the first trains on past its deadline, as it cannot evaluate; `reproduce.run`)
   c.planner.train.num_steps = 8000
   c.data.episodes, c.data.batch = 11 * 512, 512
