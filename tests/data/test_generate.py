@@ -27,9 +27,15 @@ def test_goal_sampling_is_deterministic_per_episode():
   assert {tuple(g) for g in a} <= {tuple(g) for g in goals}
 
 
+@pytest.fixture(scope="module")
+def env():
+  """paint_place at 24x32, one env object for the module: its batch functions
+  (`generate.make_batch_fn`, cached per env) compile once for both slow tests."""
+  return registry.make("paint_place", split="all", height=24, width=32)  # same compile as test_oracle
+
+
 @pytest.mark.slow
-def test_tiny_dataset_round_trip(tmp_path):
-  env = registry.make("paint_place", split="all", height=24, width=32)  # same compile as test_oracle
+def test_tiny_dataset_round_trip(env, tmp_path):
   out = str(tmp_path / "ds")
   m = generate.write_episodes(env, "paint_place", "novel", 8, out, seed=4, batch_size=8,
                               episodes_per_shard=8, progress=False)
@@ -60,9 +66,10 @@ def test_tiny_dataset_round_trip(tmp_path):
 
 
 @pytest.mark.slow
-def test_carry_collection_and_strided_rendering_equal_scan_collection():
-  env = registry.make("paint_place", split="all", height=12, width=16)
-  idx = np.arange(2, dtype=np.int32)
+def test_carry_collection_and_strided_rendering_equal_scan_collection(env):
+  # the round trip's env and batch of 8: its scan and stride-4 programs are reused here, so
+  # only the carry program compiles (when this test runs alone, all three do)
+  idx = np.arange(8, dtype=np.int32)
   goals = L.sample_demo_goals(env.split.seen, 0.5, 0, idx)
   length = env.config.episode_length
   args = (jax.random.key(3), jnp.asarray(idx), jnp.asarray(goals))
@@ -70,13 +77,13 @@ def test_carry_collection_and_strided_rendering_equal_scan_collection():
          for mode in generate.COLLECT_MODES}
   for key in out["scan"]:
     np.testing.assert_array_equal(out["carry"][key], out["scan"][key], err_msg=key)
-  assert out["scan"]["frames"].shape == (2, length + 1, 12, 16, 3)
-  # rendering only every 8th step (an outer scan of 10 kept steps, an inner one of 8 control
+  assert out["scan"]["frames"].shape == (8, length + 1, 24, 32, 3)
+  # rendering only every 4th step (an outer scan of 20 kept steps, an inner one of 4 control
   # steps) gives the every-step episode's frames and qpos strided, the same actions and success
-  strided = generate.make_batch_fn(env, length, "scan", 8)(*args)
-  assert strided["frames"].shape == (2, 11, 12, 16, 3) and strided["qpos"].shape == (2, 11, 6)
+  strided = generate.make_batch_fn(env, length, "scan", 4)(*args)
+  assert strided["frames"].shape == (8, 21, 24, 32, 3) and strided["qpos"].shape == (8, 21, 6)
   for key in out["scan"]:
-    every = out["scan"][key][:, ::8] if key in ("frames", "qpos") else out["scan"][key]
+    every = out["scan"][key][:, ::4] if key in ("frames", "qpos") else out["scan"][key]
     np.testing.assert_array_equal(strided[key], every, err_msg=key)
   with pytest.raises(ValueError, match="collect='stack'"):
     generate.episode(env, jax.random.key(0), goals[0], 80, collect="stack")
