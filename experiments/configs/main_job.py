@@ -234,10 +234,10 @@ def cliport_gpu_config():
   c = _cliport(gpu_config())
   c.evaluate_paused = False          # commands of time_budget_s resume until the budgets
   # 2500 updates (101 s at 25 updates/s on an H200) gave noisy plans whose objects change
-  # colour or double mid-video and 11.5 / 5.5 / 2.5% on the test tasks (BUILD.md section 5,
-  # "The CLIPort suite on the GPU"); paint_place's gpu run needed 5000+ for its level. 8000
-  # (the gpu run's), about 5.5 minutes at that rate (estimated): two commands of 540 s with the cold data
-  # stage (the first trains on past its deadline, as it cannot evaluate; `reproduce.run`)
+  # colour or double mid-video and 11.5 / 5.5 / 2.5% on the test tasks; 6574 gave 25.5 / 14.0 /
+  # 8.5 and 7588 24.5 / 14.0 / 8.0 (BUILD.md section 5, "Table 2's UniPi row at 7588 planner
+  # updates": three commands on an H200, the first training on past its deadline as it cannot
+  # evaluate; `reproduce.run`). 8000 is the gpu run's count
   c.planner.train.num_steps = 8000
   c.data.episodes, c.data.batch = 11 * 512, 512
   # in threads of one process none of the 11 tasks' programs had compiled after 9 minutes on an
