@@ -58,6 +58,9 @@ def parse_args(argv):
                       "~/.cache/unipi_jax/jax_cache), while this one traces them (on a GPU "
                       "machine's 16 cores, processes compiled the 11 CLIPort tasks where threads "
                       "did not). 0: threads")
+  p.add_argument("--task_threads", type=int, default=mixed.DEFAULT_TASK_THREADS, metavar="N",
+                 help="mixed datasets: tasks written at once (the device makes one task's "
+                      "batches while another's last shards are written)")
   p.add_argument("--no_progress", action="store_true")
   return p.parse_args(argv)
 
@@ -101,12 +104,15 @@ def main(argv=None):
   t0 = time.perf_counter()
   if args.compile_processes < 0:
     raise ValueError(f"--compile_processes {args.compile_processes}; expected >= 0")
+  if args.task_threads < 1:
+    raise ValueError(f"--task_threads {args.task_threads}; expected >= 1 (tasks written at once)")
   if args.suite or "," in spec:
     if args.compile_processes:   # the processes hand their programs over in the cache
       use_compile_cache(user_cache_dir("jax_cache"))
     manifest = mixed.generate_mixed(spec, args.episodes, args.out, resolution, args.seed,
                                     split=args.split, vocab_tasks=args.vocab_tasks,
-                                    compile_processes=args.compile_processes, **common)
+                                    compile_processes=args.compile_processes,
+                                    task_threads=args.task_threads, **common)
   else:
     if args.vocab_tasks:
       raise ValueError(f"--vocab_tasks {args.vocab_tasks!r} applies to mixed-task datasets "

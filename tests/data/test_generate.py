@@ -153,3 +153,51 @@ def test_the_next_batch_is_dispatched_before_the_current_one_is_copied(monkeypat
   assert eps.take(2, 1)["frames"][0, 0, 0] == 2 and eps.take(9, 1)["frames"][0, 0, 0] == 9
   assert events == ["make 2", "make 6", "copy 2", "make 9", "copy 9"]
   assert (eps.batches, eps.prefetched) == (3, 0)
+
+
+def test_balanced_batch_makes_the_fewest_batches_with_the_least_surplus():
+  # 18182 episodes (200k over 11 tasks) at most 4096 a batch: 5 batches either way, of 3637
+  # (18185 made) instead of 4096 (20480 made)
+  assert generate.balanced_batch(18182, 4096) == 3637
+  assert generate.balanced_batch(5632, 512) == 512      # divides: unchanged
+  assert generate.balanced_batch(9, 4) == 3             # 3 batches of 3, not 4 + 4 + 4
+  assert generate.balanced_batch(3, 8) == 3             # fewer episodes than a batch
+  for episodes in range(1, 40):
+    for cap in range(1, 12):
+      b = generate.balanced_batch(episodes, cap)
+      n = -(-episodes // b)
+      assert b <= cap and n == -(-episodes // cap) and n * b - episodes < n
+  with pytest.raises(ValueError, match=r"episodes=0, batch_size=4; expected both >= 1"):
+    generate.balanced_batch(0, 4)
+
+
+def test_write_episodes_makes_balanced_batches(tiny_tasks, tmp_path):
+  """9 episodes at most 4 a batch are made as 3 batches of 3; the stored episodes are those
+  of one batch of 9 (a stand-in batch function: episode i's frames are all i)."""
+  env = generate.make_env("tiny_turn", None, (12, 16))
+  length = env.config.episode_length
+  sizes = []
+
+  def batch_fn(key, idx, goals):
+    sizes.append(int(idx.shape[0]))
+    n = idx.shape[0]
+    return {"frames": jnp.broadcast_to(idx[:, None, None, None, None].astype(jnp.uint8),
+                                       (n, length + 1, 12, 16, 3)),
+            "actions": jnp.zeros((n, length, 7)), "qpos": jnp.zeros((n, length + 1, 6)),
+            "goal": goals, "success": idx % 2 == 0}
+
+  def write(name, batch_size):
+    sizes.clear()
+    m = generate.write_episodes(env, "tiny_turn", None, 9, str(tmp_path / name), seed=0,
+                                batch_size=batch_size, episodes_per_shard=2, progress=False,
+                                batch_fn=batch_fn, writers=0)
+    assert m["complete"] and m["episodes"] == 9
+    return dataset.DemoDataset.open(str(tmp_path / name)).load()
+
+  a = write("b4", 4)
+  assert sizes == [3, 3, 3]
+  b = write("b9", 9)
+  assert sizes == [9]
+  np.testing.assert_array_equal(a["frames"][:, 0, 0, 0, 0], np.arange(9))
+  for k in ("frames", "goal", "success", "episode", "instruction"):
+    np.testing.assert_array_equal(a[k], b[k])

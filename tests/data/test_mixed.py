@@ -109,6 +109,11 @@ def test_bad_task_lists_are_clear_errors_before_anything_runs(tiny_tasks, tmp_pa
   assert not os.path.exists(out)
   with pytest.raises(ValueError, match=r"compile_processes=-2; expected an int >= 0"):
     mixed.write_mixed(envs, 4, out, compile_processes=-2)
+  with pytest.raises(ValueError, match=r"--task_threads 0; expected >= 1"):
+    generate_data.main(["--task", "tiny_turn,tiny_spin", "--episodes", "4", "--out", out,
+                        "--task_threads", "0"])
+  with pytest.raises(ValueError, match=r"task_threads=True; expected an int >= 1"):
+    mixed.write_mixed(envs, 4, out, task_threads=True)
   assert not os.path.exists(out)
   assert mixed.task_episodes(200000, suites.CLIPORT_TRAIN)[suites.CLIPORT_TRAIN[0]] == 18182
   assert sum(mixed.task_episodes(200000, suites.CLIPORT_TRAIN).values()) == 200000
@@ -278,3 +283,70 @@ def test_a_cliport_task_compiles_in_a_process_and_loads_here(tmp_path):
   assert out["frames"].shape == (1, env.config.episode_length + 1, 12, 16, 3)
   with pytest.raises(ValueError, match="processes=-1"):
     generate.compile_batch_fns({"x": (env, 1, 1, goals)}, processes=-1)
+
+
+def test_tasks_written_at_once_store_what_one_at_a_time_stores(tiny_tasks, tmp_path, monkeypatch):
+  """Two tasks written at once (stand-in batch programs: episode i of task k has frames all
+  i + 100 k) store the same shards, summaries and arrays as one task at a time; each task's
+  batches are made in a thread of its own. (mixed_dir, written at once with the real
+  programs, equals a task written alone: test_the_programs_compiled_at_once_...)"""
+  import threading
+  import jax.numpy as jnp
+  envs = mixed.make_envs("tiny_turn,tiny_spin", (12, 16))
+  threads = {}
+
+  def program(k, t):
+    def fn(key, idx, goals):
+      threads.setdefault(t, set()).add(threading.current_thread().name)
+      n = idx.shape[0]
+      v = (idx + 100 * k).astype(jnp.uint8)[:, None, None, None, None]
+      return {"frames": jnp.broadcast_to(v, (n, 81, 12, 16, 3)), "actions": jnp.zeros((n, 80, 7)),
+              "qpos": jnp.zeros((n, 81, 6)), "goal": goals, "success": idx % 2 == 0}
+    return fn
+
+  monkeypatch.setattr(mixed, "compile_tasks", lambda e, *a, **k: (
+      {t: program(i, t) for i, t in enumerate(e)}, 0.0))
+  got = {}
+  for n in (2, 1):
+    threads.clear()
+    out = str(tmp_path / f"t{n}")
+    got[n] = mixed.write_mixed(envs, 11, out, batch_size=3, episodes_per_shard=2, progress=False,
+                               task_threads=n)
+    got[n]["arrays_read"] = dataset.DemoDataset.open(out).load()
+    names = set().union(*threads.values())
+    assert len(names) == n and all(len(v) == 1 for v in threads.values())
+  a, b = got[2], got[1]
+  assert [e["file"] for e in a["shards"]] == [e["file"] for e in b["shards"]]
+  assert a["tasks"] == b["tasks"] and a["episodes"] == 11
+  x, y = a["arrays_read"], b["arrays_read"]
+  assert sorted(x) == sorted(y)
+  for k in x:
+    np.testing.assert_array_equal(x[k], y[k])
+  assert sorted(set(x["frames"][:, 0, 0, 0, 0].tolist())) == list(range(6)) + list(range(100, 105))
+
+
+def test_in_threads_keeps_task_order_and_raises_the_failure():
+  import threading
+  b_done = threading.Event()
+
+  def fn(t):               # "a" finishes only after "b": the results still come in task order
+    if t == "a":
+      assert b_done.wait(10)
+    if t == "b":
+      b_done.set()
+    return t.upper()
+
+  assert list(mixed._in_threads(fn, ["a", "b", "c"], 2).items()) == [
+      ("a", "A"), ("b", "B"), ("c", "C")]
+  started = []
+
+  def fails(t):
+    started.append(t)
+    if t == "b":
+      raise RuntimeError("task b failed")
+    return t
+
+  with pytest.raises(RuntimeError, match="task b failed"):
+    mixed._in_threads(fails, ["a", "b"], 2)
+  assert sorted(started) == ["a", "b"]
+  assert mixed._in_threads(str.upper, ["a", "b"], 1) == {"a": "A", "b": "B"}

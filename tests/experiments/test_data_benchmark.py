@@ -35,3 +35,20 @@ def test_bad_input_is_an_error_before_any_compile(tiny_tasks):
     benchmark.main(["data", "--task", "tiny_turn", "--frame_stride", "0"])
   with pytest.raises(ValueError, match=r"not registered environments: \['nope'\]"):
     benchmark.main(["data", "--task", "tiny_turn,nope", "--tiny"])
+
+
+def test_programs_compiled_at_once_and_each_row_printed_as_measured(tiny_tasks, capsys, tmp_path):
+  out = tmp_path / "rows.jsonl"
+  # the program of the test above (cached); a tiny task is not built in, so it compiles in a
+  # thread of this process (compile_batch_fns)
+  benchmark.main(["data", "--task", "tiny_spin", "--resolution", "12x16", "--batch", "3",
+                  "--reps", "1", "--compile_processes", "1", "--json", str(out)])
+  rows = [json.loads(x) for x in open(out)]
+  err = capsys.readouterr().err
+  assert "[data] batch 3: 1 program(s) compiled at once in " in err
+  printed = [json.loads(line[len("[data] "):]) for line in err.splitlines()
+             if line.startswith("[data] {")]
+  assert [r["task"] for r in rows] == ["tiny_spin"] and printed == rows
+  assert rows[0]["compile_s"] > 0 and rows[0]["oracle_success"] == 1.0
+  with pytest.raises(ValueError, match="--compile_processes 2 with --collect carry; expected"):
+    benchmark.main(["data", "--task", "tiny_turn", "--compile_processes", "2", "--collect", "carry"])

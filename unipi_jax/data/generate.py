@@ -341,6 +341,16 @@ class BatchedEpisodes:
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
+def balanced_batch(episodes, batch_size):
+  """The batch size that makes ``episodes`` in as few batches of at most ``batch_size`` as
+  possible, with the least surplus: 18182 episodes at most 4096 a batch are 5 batches of 3637
+  (18185 made), not 5 of 4096 (20480 made, the last batch more than half surplus)."""
+  episodes, batch_size = int(episodes), int(batch_size)
+  if episodes < 1 or batch_size < 1:
+    raise ValueError(f"episodes={episodes}, batch_size={batch_size}; expected both >= 1")
+  return -(-episodes // -(-episodes // batch_size))
+
+
 def dispatch_batch(batch_fn, key, goal_fn, start, batch_size):
   """One batch, episodes ``start .. start+batch_size-1``, dispatched: its device outputs,
   not waited for."""
@@ -457,8 +467,9 @@ def write_episodes(env, env_name, split, episodes, out_dir, seed=0, *, batch_siz
   task name in every episode; ``width`` fixes the instruction strings' '<U' width (default
   `instruction_width([env])`); ``goal_width`` pads the stored goals with -1 to that many
   columns (recorded with the env's own ``goal_size`` in the manifest's config). ``batch_fn``:
-  the env's batch function already compiled (`compile_batch_fn` at ``min(batch_size,
-  episodes)`` and this ``frame_stride``: it renders the kept frames only). ``writers``
+  the env's batch function already compiled (`compile_batch_fn` at ``balanced_batch(episodes,
+  batch_size)``, the size the episodes are made in, and this ``frame_stride``: it renders the
+  kept frames only). ``writers``
   threads compress and write shards while the next batch is made (`writer.write_dataset`,
   `BatchedEpisodes` with ``end``).
   """
@@ -466,7 +477,7 @@ def write_episodes(env, env_name, split, episodes, out_dir, seed=0, *, batch_siz
   writer.check_writers(writers)
   if batch_size < 1:
     raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-  batch_size = min(batch_size, episodes)
+  batch_size = balanced_batch(episodes, batch_size)
   goal_fn = demo_goal_fn(env, seed, split)
   env.check_goals(goal_fn(np.arange(batch_size)))   # a task's bad goals fail before the compile
   width = instruction_width([env]) if width is None else width

@@ -23,6 +23,7 @@ Episodes are split evenly over the tasks (the first `episodes % len(tasks)`
 tasks get one more); task k's episode i uses fold_in(key(seed), i) in its own
 env, as in a single-task dataset with the same seed.
 """
+import concurrent.futures
 import os
 
 import numpy as np
@@ -33,6 +34,9 @@ from unipi_jax.envs import suites
 
 TASKS_DIR = "tasks"
 MIXED = "mixed"   # the manifest's "env" of a mixed dataset
+# tasks written at once: while one task's last shards are compressed and its next task's
+# first batch is made, the other keeps the device busy
+DEFAULT_TASK_THREADS = 2
 
 
 def task_episodes(episodes, tasks):
@@ -152,7 +156,7 @@ def compile_tasks(envs, counts, out_dir, seed, split, batch_size, overwrite=Fals
       if store.read_json(os.path.join(part, store.MANIFEST)).get("complete"):
         continue
     length = generate.check_demo_length(env, frame_stride)   # before any compile
-    bs = min(batch_size, counts[t])
+    bs = generate.balanced_batch(counts[t], batch_size)   # the size write_episodes makes
     goals = generate.demo_goal_fn(env, seed, split)(np.arange(bs, dtype=np.int32))
     env.check_goals(goals)               # a task's bad goals fail before any compile
     jobs[t] = (env, length, bs, goals, frame_stride)
@@ -162,7 +166,7 @@ def compile_tasks(envs, counts, out_dir, seed, split, batch_size, overwrite=Fals
 def write_mixed(envs, episodes, out_dir, seed=0, *, split=None, batch_size=64,
                 episodes_per_shard=1024, overwrite=False, progress=True, compress=True,
                 frame_stride=1, extra_vocabulary=(), writers=writer.DEFAULT_WRITERS,
-                compile_processes=0):
+                compile_processes=0, task_threads=DEFAULT_TASK_THREADS):
   """Writes `episodes` demos of the tasks `envs` ({task name: env}) into one dataset.
 
   Resumable (a rerun continues each task where it stopped) and atomic; `overwrite` starts
@@ -170,11 +174,15 @@ def write_mixed(envs, episodes, out_dir, seed=0, *, split=None, batch_size=64,
   programs compile at once, in threads, before any is run (`compile_tasks`; with
   `compile_processes` > 0 and a persistent compilation cache, first in that many processes
   of their own, which a GPU machine needs to compile several tasks at once); `writers`
-  threads write each task's shards while its next shard is generated. Returns the
+  threads write each task's shards while its next shard is generated, and `task_threads`
+  tasks are written at once (each task's files are the same either way). Returns the
   manifest (its "tasks" hold each task's episodes, oracle success rate and env config).
   """
   tasks, counts = _task_counts("write_mixed", envs, episodes)
   writer.check_writers(writers)          # before the tasks' programs compile
+  if isinstance(task_threads, bool) or not isinstance(task_threads, int) or task_threads < 1:
+    raise ValueError(f"task_threads={task_threads!r}; expected an int >= 1 (tasks written at "
+                     "once)")
   if not isinstance(compile_processes, int) or compile_processes < 0:
     raise ValueError(f"compile_processes={compile_processes!r}; expected an int >= 0")
   width = generate.instruction_width(envs.values())
@@ -203,19 +211,33 @@ def write_mixed(envs, episodes, out_dir, seed=0, *, split=None, batch_size=64,
     if fns and progress:
       print(f"[mixed] compiled the batch programs of {len(fns)} task(s) at once in "
             f"{seconds:.1f} s", flush=True)
-    parts = {}
-    for t in tasks:
-      parts[t] = generate.write_episodes(
+    def write_task(t):
+      return generate.write_episodes(
           envs[t], t, split, counts[t], os.path.join(out_dir, TASKS_DIR, t), seed,
           batch_size=batch_size, episodes_per_shard=episodes_per_shard, overwrite=overwrite,
           progress=progress, compress=compress, frame_stride=frame_stride, task=t, width=width,
           goal_width=goal_width, batch_fn=fns.get(t), writers=writers)
+
+    parts = _in_threads(write_task, tasks, task_threads)
     manifest = _combine(start, parts, vocab)
     atomic.write_json(os.path.join(out_dir, store.SPLIT),
                       {"tasks": {t: store.read_json(os.path.join(out_dir, TASKS_DIR, t, store.SPLIT))
                                  for t in tasks}})
     atomic.write_json(path, manifest, sort_keys=True)
   return manifest
+
+
+def _in_threads(fn, tasks, threads):
+  """{task: fn(task)} in task order, up to `threads` tasks at once; the first failure (in task
+  order) is raised once the running tasks have stopped, and tasks not started are not started."""
+  if threads == 1 or len(tasks) == 1:
+    return {t: fn(t) for t in tasks}
+  pool = concurrent.futures.ThreadPoolExecutor(max_workers=min(threads, len(tasks)))
+  try:
+    futures = {t: pool.submit(fn, t) for t in tasks}
+    return {t: futures[t].result() for t in tasks}
+  finally:
+    pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _combine(start, parts, vocab):
