@@ -116,3 +116,23 @@ def test_programs_compiled_ahead_are_those_the_multitask_job_runs(workdir, tmp_p
   assert record["compiled"] is True and record["programs"] == 1
   with pytest.raises(ValueError, match="replays the demos"):
     policies.lower_tasks(row, options, tasks=c.eval.tasks, policy="replay")
+
+
+@pytest.mark.slow
+def test_a_multitask_row_evaluates_the_ceiling_and_the_closed_loop(workdir, tmp_path):
+  """On a trained multi-task row: the IDM on the oracle's video of each test task (the
+  executor's ceiling, policy idm_oracle), and UniPi replanning warm every 5 plan actions,
+  both through `experiments.evaluate` (BUILD.md section 5 names these commands)."""
+  from experiments import evaluate
+  row = os.path.join(workdir, "table2", "unipi")
+  ceiling = evaluate.main(["--workdir", row, "--policy", "idm_oracle", "--tasks", "tiny_turn_test",
+                           "--episodes", "2", "--batch", "2", "--videos", "0",
+                           "--out", str(tmp_path / "ceiling")])
+  assert list(ceiling["tasks"]) == ["tiny_turn_test"]
+  assert ceiling["tasks"]["tiny_turn_test"]["success"]["episodes"] == 2
+  closed = evaluate.main(["--workdir", row, "--tasks", "tiny_turn_test", "--episodes", "2",
+                          "--batch", "2", "--num_steps", "2", "--tsr_num_steps", "2",
+                          "--replan_every", "5", "--replan_t_start", "0.5", "--videos", "0",
+                          "--out", str(tmp_path / "closed")])
+  cell = closed["tasks"]["tiny_turn_test"]
+  assert cell["success"]["episodes"] == 2 and "replan_every=5" in cell["settings"]["execution"]
