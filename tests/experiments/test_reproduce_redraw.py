@@ -15,11 +15,14 @@ from unipi_jax.eval import workdir as workdir_lib
 
 from tests.experiments.test_reproduce import TINY
 
-# 40 demos (38 after the planner's holdout of 2): their instructions hold every word of the
-# redrawn ones (seed 11), which the planner's tokenizer must read (with 32, "right" is missing)
-DATA = ["--config.data.episodes=40", "--config.data.batch=8"]
-REDRAW = DATA + ["--config." + s for s in (
-    "redraw.episodes=4", "redraw.batch=2", "redraw.episodes_per_shard=4", "redraw.t_start=0,0.5",
+# TINY's 8 demos (batch 4), so that the data, the planner's, the TSR's and the IDM's programs are
+# those of test_reproduce's main job (shared compilations). The 4 redrawn demos' instructions
+# (seed 42, fresh scenes: 2 Place, 2 Relation) hold only words of the planner's 6 training demos
+# (8 less its holdout of 2), which the planner's tokenizer must read (seed 11's 4 do not)
+REDRAW_SEED = 42
+REDRAW = ["--config." + s for s in (
+    f"redraw.seed={REDRAW_SEED}", "redraw.episodes=4", "redraw.batch=2",
+    "redraw.episodes_per_shard=4", "redraw.t_start=0,0.5",
     "redraw.steps=2", "redraw.batch_size=8", "redraw.holdout=1", "eval.suction_threshold=0.9")]
 
 
@@ -43,12 +46,13 @@ def test_redraw_stage_fine_tunes_the_idm_the_evaluation_reads(workdir):
   assert (r["from_step"], r["steps"], r["num_steps"], r["complete"]) == (2, 4, 4, True)
   assert r["suction_threshold"] == 0.9 and r["t_starts"] == [0.0, 0.5]
   assert load_trained(os.path.join(workdir, "idm_redrawn"), frame_shape=(24, 32, 3)).step == 4
-  # the redrawn dataset: fresh scenes (seed 11, not data.seed 0), levels in turn, plan stride
+  # the redrawn dataset: fresh scenes (seed 42, not data.seed 0), levels in turn, plan stride
   m = store.load_manifest(os.path.join(workdir, "redraw", "data"))
   assert m["episodes"] == 4 and m["config"]["frame_stride"] == main_job.FRAME_STRIDE
   assert m["config"]["denoised"]["planner_step"] == 2
   demos = store.load_manifest(os.path.join(workdir, "redraw", "demos"))
-  assert demos["config"]["seed"] == 11 and demos["config"]["frame_stride"] == main_job.FRAME_STRIDE
+  assert demos["config"]["seed"] == REDRAW_SEED
+  assert demos["config"]["frame_stride"] == main_job.FRAME_STRIDE
   ds = store.read_json(os.path.join(workdir, "redraw", "source.json"))
   assert ds["models"] == {"planner": 2, "tsr": 2, "idm": 2}
   settings = rep["results"]["settings"]
@@ -122,13 +126,18 @@ class _Renamed:
 
 @pytest.mark.slow
 def test_demos_the_planner_cannot_read_fail_before_any_compile(workdir):
-  c = reproduce.load_config("quick", TINY + REDRAW + SERIAL + ["--config.redraw.episodes=64"])
+  c = reproduce.load_config("quick", TINY + REDRAW + SERIAL)
   env = reproduce.generate.make_env(c.env, c.data.split, c.resolution, **reproduce.env_config(c))
-  reproduce.check_redraw_vocabulary(c, workdir, env)   # the 38 demos' words cover these 64
-  with pytest.raises(ValueError, match=r"redraw.seed=11, redraw.episodes=64: .*\(planner run\): "
+  reproduce.check_redraw_vocabulary(c, workdir, env)   # the 6 demos' words cover these 4
+  with pytest.raises(ValueError, match=r"redraw.seed=42, redraw.episodes=4: .*\(planner run\): "
                                        r"instruction .*crimson.* not in the run's vocabulary.*; the "
-                                       r"vocabulary is that of the data.episodes=40"):
+                                       r"vocabulary is that of the data.episodes=8"):
     reproduce.check_redraw_vocabulary(c, workdir, _Renamed(env))
+  # seed 11's 4 scenes (the stage's default seed) ask for a word the 6 demos never had
+  other = reproduce.load_config("quick", TINY + REDRAW + SERIAL + ["--config.redraw.seed=11"])
+  with pytest.raises(ValueError, match=r"redraw.seed=11, redraw.episodes=4: .*\(planner run\): "
+                                       r"instruction .* not in the run's vocabulary"):
+    reproduce.check_redraw_vocabulary(other, workdir, env)
 
 
 def test_the_redraw_stage_runs_as_a_stage_process():
