@@ -65,6 +65,8 @@ def main(argv=None):
                           if k in e}
     provenance["config_name"] = rep.get("config_name")
     provenance["table"] = rep.get("results", {}).get("table")
+    if rep.get("results", {}).get("tasks"):   # a multi-task run: its per-task success
+      provenance["tasks"] = {t: r["success"] for t, r in rep["results"]["tasks"].items()}
   redrawn = workdir_lib.redrawn_idm(a.workdir)
   if redrawn:
     provenance["idm_fine_tune"] = {k: redrawn[k] for k in (

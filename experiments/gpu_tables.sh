@@ -10,7 +10,10 @@
 # `python -m experiments.tables --table TABLE --workdir WORKDIR --time_budget BUDGET_S ARGS`
 # (each row stops training in time to evaluate; a rerun on the warm machine continues), then
 # packs into $OUT: tables.log, gpu.log and tables.tar.gz (the table's markdown, JSON and plot,
-# each row's log, row.json, metrics.jsonl, results and GIFs; no checkpoints).
+# each row's log, row.json, metrics.jsonl, results and GIFs; no checkpoints). With EXPORT_COMMIT
+# set, a UniPi row that has a report is then exported (experiments.export_pretrained: bf16
+# weights, provenance: that commit, the card) and comes back as $OUT/pretrained.tar.part-* (15 MiB
+# pieces; `cat` them into tar), a folder named EXPORT_NAME (default table<N>_unipi).
 set -uo pipefail
 TABLE=${1:?table}; BUDGET=${2:?seconds}; WORKDIR=${3:-runs/tables}
 shift 2; [ $# -gt 0 ] && [ "$1" != "--" ] && shift
@@ -26,6 +29,14 @@ python3 -m experiments.tables --table "$TABLE" --workdir "$WORKDIR" --time_budge
   2>&1 | tee "$OUT/tables.log"
 RC=${PIPESTATUS[0]}
 kill "$SMI" 2>/dev/null
+ROW="$WORKDIR/table$TABLE/unipi"; NAME=${EXPORT_NAME:-table${TABLE}_unipi}
+if [ -n "${EXPORT_COMMIT:-}" ] && [ -e "$ROW/report.json" ]; then
+  rm -rf "/tmp/pretrained/$NAME"
+  python3 -m experiments.export_pretrained --workdir "$ROW" --out "/tmp/pretrained/$NAME" \
+    --commit "$EXPORT_COMMIT" --card "$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1)" \
+    --command "bash experiments/gpu_tables.sh $TABLE $BUDGET $WORKDIR -- $*" > "$OUT/export.log" 2>&1 \
+    && tar cf - -C /tmp/pretrained "$NAME" | split -b 15m - "$OUT/pretrained.tar.part-"
+fi
 # plain files only (a bare `-name "table1*"` matched the folder table1/ and tar took all of it,
 # checkpoints included: 2.2 GB), none over 3 MB
 ( cd "$WORKDIR" && find . \( -path ./.jax_cache -o -path ./data \) -prune -o -type f -size -3M \

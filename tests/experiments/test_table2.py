@@ -136,3 +136,31 @@ def test_a_multitask_row_evaluates_the_ceiling_and_the_closed_loop(workdir, tmp_
                           "--out", str(tmp_path / "closed")])
   cell = closed["tasks"]["tiny_turn_test"]
   assert cell["success"]["episodes"] == 2 and "replan_every=5" in cell["settings"]["execution"]
+
+
+@pytest.mark.slow
+def test_a_multitask_row_exports_and_its_weights_evaluate_as_the_row(workdir, tmp_path):
+  """A multi-task main job exports like a single-task one (the data manifest keeps each
+  task's env config and the frames' spec); its weights, at float32, evaluate on the test task
+  as the row itself did."""
+  from experiments import evaluate, export_pretrained
+  from unipi_jax.eval import pretrained
+  row = os.path.join(workdir, "table2", "unipi")
+  out = str(tmp_path / "shipped")
+  export_pretrained.main(["--workdir", row, "--out", out, "--dtype", "float32"])
+  data = json.load(open(os.path.join(out, "data", "manifest.json")))
+  assert sorted(data["tasks"]) == ["tiny_spin", "tiny_turn"]
+  cfg = data["tasks"]["tiny_turn"]["env_config"]
+  assert data["arrays"]["frames"]["shape"][1:] == [cfg["height"], cfg["width"], 3] == [24, 32, 3]
+  report = json.load(open(os.path.join(row, reproduce.REPORT_JSON)))
+  prov = json.load(open(os.path.join(out, pretrained.PROVENANCE_FILE)))
+  cell = report["results"]["tasks"]["tiny_turn_test"]["success"]
+  assert prov["tasks"] == {"tiny_turn_test": cell} and prov["eval"]["num_steps"] == 2
+  seed = report["config"]["eval"]["seed"]
+  again = evaluate.main(["--pretrained", out, "--tasks", "tiny_turn_test", "--episodes", "2",
+                         "--batch", "2", "--seed", str(seed), "--videos", "0",
+                         "--out", str(tmp_path / "eval")])
+  assert again["tasks"]["tiny_turn_test"]["success"] == cell
+  own = json.load(open(os.path.join(row, "eval_unipi", "results.json")))["tasks"]["tiny_turn_test"]
+  assert again["tasks"]["tiny_turn_test"]["progress"] == own["progress"]
+  assert again["tasks"]["tiny_turn_test"]["table"] == own["table"]

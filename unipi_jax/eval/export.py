@@ -38,6 +38,28 @@ def export_model(src: str, dst: str, *, dtype: str = "bfloat16", frame_shape=Non
           "bytes": sum(f["bytes"] for f in index["files"].values())}
 
 
+def data_manifest(manifest: dict):
+  """(what an exported folder keeps of a dataset's manifest, the frames' (H, W, 3)).
+
+  A single-task dataset keeps its env and env config (`workdir.env_from_dataset`); a mixed
+  one (`data.mixed`) each task's env config and the frames' spec, which `workdir.task_env`
+  builds the evaluation's tasks from, the training tasks' own configs and any other task's
+  defaults at the frames' resolution. Demos and shards stay behind."""
+  keep = {"env": manifest["env"], "episodes": manifest.get("episodes"),
+          "success_rate": manifest.get("success_rate")}
+  if manifest.get("tasks"):
+    frames = manifest["arrays"]["frames"]
+    h, w = frames["shape"][1:3]
+    keep.update(tasks={t: {"env_config": m["env_config"], "episodes": m.get("episodes"),
+                           "success_rate": m.get("success_rate")}
+                       for t, m in manifest["tasks"].items()},
+                arrays={"frames": frames})
+    return keep, (int(h), int(w), 3)
+  env_cfg = manifest["config"]["env_config"]
+  keep["config"] = {"env_config": env_cfg}
+  return keep, (int(env_cfg["height"]), int(env_cfg["width"]), 3)
+
+
 def export_workdir(workdir: str, out: str, *, provenance: dict, results_md: Optional[str] = None,
                    dtype: str = "bfloat16", frame_shape=None,
                    max_file_bytes: int = pretrained.MAX_FILE_BYTES,
@@ -48,15 +70,12 @@ def export_workdir(workdir: str, out: str, *, provenance: dict, results_md: Opti
   Returns {model: {"step", "params", "bytes"}} plus the total bytes written.
   """
   manifest = store.read_json(os.path.join(workdir, "data", store.MANIFEST))
-  env_cfg = manifest["config"]["env_config"]
+  data, shape = data_manifest(manifest)
   if frame_shape is None:
-    frame_shape = (int(env_cfg["height"]), int(env_cfg["width"]), 3)
+    frame_shape = shape
   summary, total = {}, 0
   os.makedirs(out, exist_ok=True)
-  atomic.write_json(os.path.join(out, "data", store.MANIFEST),
-                    {"env": manifest["env"], "config": {"env_config": env_cfg},
-                     "episodes": manifest.get("episodes"),
-                     "success_rate": manifest.get("success_rate")}, sort_keys=True)
+  atomic.write_json(os.path.join(out, "data", store.MANIFEST), data, sort_keys=True)
   for kind in pretrained.MODELS:
     src = (dirs or {}).get(kind) or os.path.join(workdir, kind)
     summary[kind] = export_model(src, os.path.join(out, kind),
