@@ -119,7 +119,8 @@ def main(args):
             file=sys.stderr, flush=True)
     for t, env in envs.items():
       length = lengths[t]
-      batch_fn = fns.get(t) or generate.make_batch_fn(env, length, args.collect, args.frame_stride)
+      batch_fn = (fns[t] if t in fns else
+                  generate.make_batch_fn(env, length, args.collect, args.frame_stride))
       key = jax.random.key(0)
       goal_fn = generate.demo_goal_fn(env, 0)
       first_s, _ = _time_batch(batch_fn, key, goal_fn, b, reps)
