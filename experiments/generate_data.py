@@ -9,6 +9,11 @@
       --compile_processes 11
   python -m experiments.generate_data --task paint_place,OTHER --episodes 64 --out /tmp/mixed
 
+  # the same programs compiled into the persistent cache only (no data); a later run of the
+  # command without --compile_only loads them instead of compiling
+  python -m experiments.generate_data --suite cliport_train --episodes 200000 --out /data/x \\
+      --batch 4096 --frame_stride 4 --compile_processes 11 --compile_only
+
 Resumable: rerunning the same command after a kill skips the shards already
 written and verified. ``--preview K`` also writes ``DIR/preview.gif`` (a grid of
 the first K episodes captioned with their instructions).
@@ -61,6 +66,10 @@ def parse_args(argv):
   p.add_argument("--task_threads", type=int, default=mixed.DEFAULT_TASK_THREADS, metavar="N",
                  help="mixed datasets: tasks written at once (the device makes one task's "
                       "batches while another's last shards are written)")
+  p.add_argument("--compile_only", action="store_true",
+                 help="mixed datasets with --compile_processes: compile the tasks' programs into "
+                      "the persistent compilation cache and stop, writing no data (a later run "
+                      "of the same command loads them instead of compiling)")
   p.add_argument("--no_progress", action="store_true")
   return p.parse_args(argv)
 
@@ -89,6 +98,28 @@ def write_preview(out_dir, k, path):
                            frame_stride=2 if stored_every_step else 1, success=success)
 
 
+def compile_only(args, spec, resolution, t0):
+  """`--compile_only`: the programs the same command without it would compile, compiled into
+  the persistent cache; nothing is written under --out. Returns the summary it prints."""
+  if not (args.suite or "," in spec) or args.compile_processes < 1:
+    raise ValueError(f"--compile_only with --task {spec!r} and --compile_processes "
+                     f"{args.compile_processes}; expected a mixed dataset (--suite, or --task "
+                     "a,b) and --compile_processes >= 1 (only they read the programs back from "
+                     "the cache)")
+  cache = use_compile_cache(user_cache_dir("jax_cache"))
+  envs = mixed.make_envs(spec, resolution, args.split)
+  counts = mixed.task_episodes(args.episodes, list(envs))
+  # overwrite: every task's program, whatever --out holds (nothing is written there)
+  fns, compile_s = mixed.compile_tasks(envs, counts, args.out, args.seed, args.split, args.batch,
+                                       overwrite=True, processes=args.compile_processes,
+                                       frame_stride=args.frame_stride)
+  summary = {"compile_only": True, "cache": cache, "tasks": sorted(fns),
+             "compile_seconds": round(compile_s, 2),
+             "seconds": round(time.perf_counter() - t0, 2)}
+  print(json.dumps(summary))
+  return summary
+
+
 def main(argv=None):
   args = parse_args(sys.argv[1:] if argv is None else argv)
   if args.episodes < 1:
@@ -106,6 +137,8 @@ def main(argv=None):
     raise ValueError(f"--compile_processes {args.compile_processes}; expected >= 0")
   if args.task_threads < 1:
     raise ValueError(f"--task_threads {args.task_threads}; expected >= 1 (tasks written at once)")
+  if args.compile_only:
+    return compile_only(args, spec, resolution, t0)
   if args.suite or "," in spec:
     if args.compile_processes:   # the processes hand their programs over in the cache
       use_compile_cache(user_cache_dir("jax_cache"))

@@ -8,7 +8,8 @@
 # of the 11 training tasks through the CLI at 48x64, every 4th frame stored, the tasks' programs
 # compiled in 11 processes (the line "[mixed] compiled ... in S s" is the compile's part; the summary's
 # "seconds" and "episodes_per_s" the whole), then the dataset is deleted (the disk is 64 GB).
-# $OUT gets gpu.log (nvidia-smi every 5 s), render.jsonl, generate.log and summary.json.
+# $OUT gets gpu.log (nvidia-smi every 5 s), render.jsonl, generate.log (progress.log: with the
+# progress bars) and summary.json. RENDER_BENCH=0 skips the renderer.
 set -uo pipefail
 BUDGET=${1:?seconds}; EPISODES=${2:-200000}
 OUT=${OUT:-/tmp/out}; DATA=${DATA:-/tmp/cliport_train}; mkdir -p "$OUT"
@@ -19,17 +20,19 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.l
 nvidia-smi --query-gpu=timestamp,utilization.gpu,memory.used --format=csv,noheader -l 5 \
   >> "$OUT/gpu.log" 2>&1 &
 SMI=$!
-echo "=== render_bench ($(date -u +%H:%M:%S))"
-XLA_PYTHON_CLIENT_PREALLOCATE=false timeout 150 python3 -m unipi_jax.envs.render_bench \
-  --env packing-seen-google-objects-seq --batch 4096 --method loop --unroll 1 4 8 --shadows 1 \
-  --iters 5 2>&1 | grep '^{' | tee "$OUT/render.jsonl"
+if [ "${RENDER_BENCH:-1}" != 0 ]; then
+  echo "=== render_bench ($(date -u +%H:%M:%S))"
+  XLA_PYTHON_CLIENT_PREALLOCATE=false timeout 150 python3 -m unipi_jax.envs.render_bench \
+    --env packing-seen-google-objects-seq --batch 4096 --method loop --unroll 1 4 8 --shadows 1 \
+    --iters 5 2>&1 | grep '^{' | tee "$OUT/render.jsonl"
+fi
 LEFT=$(( BUDGET - ($(date +%s) - T0) - 15 ))
 echo "=== generate_data, $EPISODES episodes, under $LEFT s ($(date -u +%H:%M:%S))"
 rm -rf "$DATA"
 timeout "$LEFT" python3 -m experiments.generate_data --suite cliport_train --vocab_tasks cliport_test \
   --episodes "$EPISODES" --out "$DATA" --batch 4096 --frame_stride 4 --writers 12 \
-  --compile_processes 11 2>&1 | tr '\r' '\n' | grep -v -e '%|' -e 'import warp' -e 'import mujoco_warp' \
-  | tee "$OUT/generate.log" | tail -n 20
+  --compile_processes 11 2>&1 | tr '\r' '\n' | grep -v -e 'import warp' -e 'import mujoco_warp' \
+  | tee "$OUT/progress.log" | grep -v '%|' | tee "$OUT/generate.log" | tail -n 20
 RC=${PIPESTATUS[0]}
 python3 - "$DATA" "$OUT/summary.json" <<'EOF'
 import json, os, sys

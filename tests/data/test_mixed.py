@@ -350,3 +350,36 @@ def test_in_threads_keeps_task_order_and_raises_the_failure():
     mixed._in_threads(fails, ["a", "b"], 2)
   assert sorted(started) == ["a", "b"]
   assert mixed._in_threads(str.upper, ["a", "b"], 1) == {"a": "A", "b": "B"}
+
+
+def test_compile_only_compiles_the_programs_a_run_uses_and_writes_nothing(tiny_tasks, tmp_path,
+                                                                          monkeypatch):
+  from unipi_jax.data import generate
+  seen = []
+  real = generate.compile_batch_fns
+  def record(jobs, *a, **kw):
+    seen.append({t: (int(j[1]), int(j[2]), np.asarray(j[3]).shape, j[4], kw.get("processes"))
+                 for t, j in jobs.items()})
+    return real(jobs, *a, **kw)
+  monkeypatch.setattr(generate, "compile_batch_fns", record)
+  out = str(tmp_path / "d")
+  cmd = ["--task", "tiny_turn,tiny_spin", "--episodes", "7", "--out", out, "--frame_stride", "2",
+         "--compile_processes", "1", *ARGS]
+  summary = generate_data.main(cmd + ["--compile_only"])
+  assert summary["compile_only"] and summary["tasks"] == ["tiny_spin", "tiny_turn"]
+  assert summary["compile_seconds"] > 0 and os.path.isdir(summary["cache"])
+  assert not os.path.exists(os.path.join(out, store.MANIFEST))   # no data
+  generate_data.main(cmd)
+  # 4 and 3 episodes at --batch 3: balanced batches of 2 and 3, 80 steps at stride 2
+  assert seen[0] == seen[1] == {"tiny_turn": (80, 2, (2, seen[0]["tiny_turn"][2][1]), 2, 1),
+                                "tiny_spin": (80, 3, (3, seen[0]["tiny_spin"][2][1]), 2, 1)}
+  assert store.load_manifest(out)["complete"]
+  # a complete dataset: --compile_only still compiles every task's program
+  generate_data.main(cmd + ["--compile_only"])
+  assert seen[2] == seen[0]
+  with pytest.raises(ValueError, match=r"--compile_only with --task 'tiny_turn' and "
+                                       r"--compile_processes 1; expected a mixed dataset"):
+    generate_data.main(["--task", "tiny_turn", "--episodes", "4", "--out", out,
+                        "--compile_processes", "1", "--compile_only"])
+  with pytest.raises(ValueError, match=r"--compile_processes 0; expected a mixed dataset"):
+    generate_data.main(cmd[:-len(ARGS) - 2] + ARGS + ["--compile_only"])
