@@ -16,11 +16,15 @@
 # workdir's progress.json (which `gpu_more` on a fresh machine continues).
 # REPRODUCE_ARGS adds arguments to reproduce (e.g. --evaluate_paused, --config.eval.episodes=64).
 set -uo pipefail
+T_CALL=$(date +%s)
 CONFIG=${1:?config}; BUDGET=${2:?seconds}; WORKDIR=${3:-runs/gpu}
 shift 2; [ $# -gt 0 ] && [ "$1" != "--" ] && shift
 [ "${1:-}" = "--" ] && shift
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" "$WORKDIR"
 . "$(dirname "$0")/gpu_wheels.sh"
+# CALL_S: the call's own wall limit (the device's 600 s, or less): the Python command is stopped
+# (SIGTERM, which stops its child processes; SIGKILL 10 s later) 30 s before it, so that what it
+# wrote is still packed into $OUT. Unset: no limit.
 export PYTHONUNBUFFERED=1
 # gpu_more continues the shipped run on a fresh machine: so does its success-against-time log
 if [ "$CONFIG" = gpu_more ] && [ ! -e "$WORKDIR/progress.json" ] && [ -e pretrained/paint_place/progress.json ]; then
@@ -35,7 +39,12 @@ if [ $# -gt 0 ]; then
   EXTRA=$!
 fi
 T0=$(date +%s)
-python3 -m experiments.reproduce --workdir "$WORKDIR" --config "$CONFIG" --time_budget "$BUDGET" ${REPRODUCE_ARGS:-} \
+STOP=()
+if [ -n "${CALL_S:-}" ]; then
+  STOP=(timeout --kill-after=10 $(( CALL_S - 30 - ($(date +%s) - T_CALL) )))
+  [ "${STOP[2]}" -ge 1 ] || { echo "CALL_S=$CALL_S: no time left for the command"; kill "$SMI"; exit 124; }
+fi
+"${STOP[@]}" python3 -m experiments.reproduce --workdir "$WORKDIR" --config "$CONFIG" --time_budget "$BUDGET" ${REPRODUCE_ARGS:-} \
   2>&1 | tee "$OUT/job.log"
 RC=${PIPESTATUS[0]}
 CARD=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1)

@@ -15,17 +15,26 @@
 # weights, provenance: that commit, the card) and comes back as $OUT/pretrained.tar.part-* (15 MiB
 # pieces; `cat` them into tar), a folder named EXPORT_NAME (default table<N>_unipi).
 set -uo pipefail
+T_CALL=$(date +%s)
 TABLE=${1:?table}; BUDGET=${2:?seconds}; WORKDIR=${3:-runs/tables}
 shift 2; [ $# -gt 0 ] && [ "$1" != "--" ] && shift
 [ "${1:-}" = "--" ] && shift
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" "$WORKDIR"
 . "$(dirname "$0")/gpu_wheels.sh"
+# CALL_S: the call's own wall limit (the device's 600 s, or less): the Python command is stopped
+# (SIGTERM, which stops its child processes; SIGKILL 10 s later) 30 s before it, so that what it
+# wrote is still packed into $OUT. Unset: no limit.
 export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.log"
 nvidia-smi --query-gpu=timestamp,utilization.gpu,memory.used --format=csv,noheader -l 5 \
   >> "$OUT/gpu.log" 2>&1 &
 SMI=$!
-python3 -m experiments.tables --table "$TABLE" --workdir "$WORKDIR" --time_budget "$BUDGET" "$@" \
+STOP=()
+if [ -n "${CALL_S:-}" ]; then
+  STOP=(timeout --kill-after=10 $(( CALL_S - 30 - ($(date +%s) - T_CALL) )))
+  [ "${STOP[2]}" -ge 1 ] || { echo "CALL_S=$CALL_S: no time left for the command"; kill "$SMI"; exit 124; }
+fi
+"${STOP[@]}" python3 -m experiments.tables --table "$TABLE" --workdir "$WORKDIR" --time_budget "$BUDGET" "$@" \
   2>&1 | tee "$OUT/tables.log"
 RC=${PIPESTATUS[0]}
 kill "$SMI" 2>/dev/null
