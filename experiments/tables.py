@@ -485,6 +485,22 @@ def run_baseline_rows_at_once(workdir, table, names, config_name, main, data_dir
   return {name: read(row_dir, settings) for name, (row_dir, settings) in rows.items()}, failed
 
 
+def _check_baseline_budget(picked, time_budget, reserve, evaluate_paused):
+  """A baseline row trains until its start + `time_budget` - `reserve` (eval_reserve_s): a
+  budget within the reserve trains nothing. Without `evaluate_paused` such a command would do
+  nothing at all (ValueError); with it, it evaluates the rows where they are (a warning)."""
+  baselines = [n for n in picked if n != "unipi"]
+  if not baselines or not 0 < time_budget <= reserve:
+    return
+  what = (f"--time_budget {time_budget:g} is within eval_reserve_s={reserve:g}: the baseline "
+          f"rows {baselines} stop training at their start")
+  if not evaluate_paused:
+    raise ValueError(f"{what} and are left paused, unevaluated; expected a budget above the "
+                     "reserve (or a smaller --config.eval_reserve_s), or --evaluate_paused to "
+                     "evaluate them where they are")
+  print(f"[tables] {what}; --evaluate_paused evaluates them where they are", flush=True)
+
+
 def run(workdir, table, config_name="quick", rows="", unipi=None, data=None, time_budget=0.0,
         overrides=(), parallel=False, evaluate_paused=False, report_only=False):
   """Runs the missing rows of `table` into `workdir`; returns the table's markdown path.
@@ -516,6 +532,7 @@ def run(workdir, table, config_name="quick", rows="", unipi=None, data=None, tim
     for name in picked:
       if name != "unipi":
         baseline_config(name, main, "")   # bad sizes fail here, before any data or compile
+    _check_baseline_budget(picked, time_budget, main.eval_reserve_s, evaluate_paused)
   os.makedirs(workdir, exist_ok=True)
   data_dir = data or os.path.join(workdir, workdir_lib.DATA)
   if report_only:

@@ -187,6 +187,20 @@ def test_unknown_rows_and_baselines_are_errors(tmp_path):
   assert not os.listdir(tmp_path)
 
 
+def test_a_baseline_budget_within_the_eval_reserve_is_refused_unless_evaluated_paused(
+    tmp_path, capsys):
+  # quick: eval_reserve_s 120, so a baseline row given 100 s would stop training at its start
+  with pytest.raises(ValueError, match=r"--time_budget 100 is within eval_reserve_s=120: the "
+                                       r"baseline rows \['state_bc'\] stop training at their "
+                                       r"start and are left paused, unevaluated"):
+    tables.run(str(tmp_path / "w"), 1, "quick", rows="state_bc,unipi", time_budget=100)
+  assert not os.path.exists(tmp_path / "w")          # refused before any data
+  tables._check_baseline_budget(["state_bc"], 100, 120, evaluate_paused=True)
+  assert "--evaluate_paused evaluates them where they are" in capsys.readouterr().out
+  for picked, budget in ((["unipi"], 100), (["state_bc"], 121), (["state_bc"], 0)):
+    tables._check_baseline_budget(picked, budget, 120, evaluate_paused=False)   # no error
+
+
 def test_unipi_row_takes_a_continuation_on_the_same_scenes(tmp_path, monkeypatch):
   from experiments import reproduce
   monkeypatch.setattr(tables, "_report_fields", lambda report: {"table": report["table"]})
