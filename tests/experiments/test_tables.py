@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from experiments import tables
+from experiments import reproduce, tables
 from experiments.configs import baselines as baseline_configs
 
 # the tiny main job of tests/experiments/test_reproduce.py (shared compilations), with
@@ -160,19 +160,25 @@ def test_no_hierarchy_ablation_trains_no_tsr(tmp_path):
 
 @pytest.mark.slow
 def test_frame_ablations_train_and_run_through_the_harness(tmp_path):
-  """no_frame_condition and no_consistency: main jobs whose planner and TSR see the observed
-  frame not at all, or at the first frame only; both are evaluated by the harness."""
+  """no_frame_condition: a main job whose planner and TSR never see the observed frame,
+  evaluated by the harness. no_consistency differs from it by the override's value alone
+  (the first frame only; its loss and network: tests/training/test_ablation_losses.py,
+  tests/models/test_unet3d.py), so its row is checked to reach both models' configs."""
   wd = str(tmp_path)
-  tables.run(wd, 3, "quick", rows="no_frame_condition,no_consistency",
+  tables.run(wd, 3, "quick", rows="no_frame_condition",
              overrides=TINY + ["--config.planner.train.num_steps=2"])
   rows = json.load(open(os.path.join(wd, "table3.json")))
+  report = json.load(open(os.path.join(wd, "table3", "no_frame_condition", "report.json")))
+  for model in ("planner", "tsr"):
+    assert report["config"][model]["model"]["overrides"]["frame_condition"] == "none"
+  row = rows["no_frame_condition"]
+  assert row["updates"]["planner"] == 2 and row["device"] == "cpu"
+  assert sum(row["table"][s][k]["episodes"] for s in ("seen", "novel")
+             for k in ("place", "relation")) == 4
   for name, want in (("no_frame_condition", "none"), ("no_consistency", "first_only")):
-    report = json.load(open(os.path.join(wd, "table3", name, "report.json")))
-    for model in ("planner", "tsr"):
-      assert report["config"][model]["model"]["overrides"]["frame_condition"] == want
-    assert rows[name]["updates"]["planner"] == 2 and rows[name]["device"] == "cpu"
-    assert sum(rows[name]["table"][s][k]["episodes"] for s in ("seen", "novel")
-               for k in ("place", "relation")) == 4
+    _, overrides, _ = tables._main_job_row(wd, 3, name, "quick", TINY)
+    c = reproduce.load_config("quick", overrides)
+    assert [c[m].model.overrides.frame_condition for m in ("planner", "tsr")] == [want, want]
 
 
 def test_unknown_rows_and_baselines_are_errors(tmp_path):
