@@ -142,10 +142,11 @@ def main(argv=None):
   if args.suite or "," in spec:
     if args.compile_processes:   # the processes hand their programs over in the cache
       use_compile_cache(user_cache_dir("jax_cache"))
+    timings = {}
     manifest = mixed.generate_mixed(spec, args.episodes, args.out, resolution, args.seed,
                                     split=args.split, vocab_tasks=args.vocab_tasks,
                                     compile_processes=args.compile_processes,
-                                    task_threads=args.task_threads, **common)
+                                    task_threads=args.task_threads, timings=timings, **common)
   else:
     if args.vocab_tasks:
       raise ValueError(f"--vocab_tasks {args.vocab_tasks!r} applies to mixed-task datasets "
@@ -161,6 +162,11 @@ def main(argv=None):
   if manifest.get("tasks"):
     summary["tasks"] = {t: {"episodes": m["episodes"], "success_rate": m["success_rate"]}
                         for t, m in manifest["tasks"].items()}
+    # seconds from the compiles' start (after the envs were built) to each task's program
+    # being ready and to its last shard written (a task found complete has neither)
+    for key in ("program_ready_s", "written_s"):
+      for t, v in timings.get(key, {}).items():
+        summary["tasks"][t][key] = v
   if args.preview:
     summary["preview"] = write_preview(args.out, args.preview,
                                        args.preview_path or os.path.join(args.out, "preview.gif"))

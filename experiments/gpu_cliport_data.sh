@@ -6,7 +6,8 @@
 # First the renderer alone on the largest scene (packing-seen-google-objects-seq, 288 traced geoms:
 # the loop at unroll 1, 4 and 8; compile seconds and frames/s), then EPISODES (default 200000) demos
 # of the 11 training tasks through the CLI at 48x64, every 4th frame stored, the tasks' programs
-# compiled in 11 processes (the line "[mixed] compiled ... in S s" is the compile's part; the summary's
+# compiled in 11 processes, each task written as soon as its program is ready (the lines "[mixed] TASK:
+# program ready at S s"; the summary's tasks give program_ready_s and written_s; its
 # "seconds" and "episodes_per_s" the whole), then the dataset is deleted (the disk is 64 GB).
 # $OUT gets gpu.log (nvidia-smi every 5 s), render.jsonl, generate.log (progress.log: with the
 # progress bars) and summary.json. RENDER_BENCH=0 skips the renderer.

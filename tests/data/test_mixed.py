@@ -292,6 +292,7 @@ def test_tasks_written_at_once_store_what_one_at_a_time_stores(tiny_tasks, tmp_p
   programs, equals a task written alone: test_the_programs_compiled_at_once_...)"""
   import threading
   import jax.numpy as jnp
+  from unipi_jax.data import generate
   envs = mixed.make_envs("tiny_turn,tiny_spin", (12, 16))
   threads = {}
 
@@ -304,8 +305,8 @@ def test_tasks_written_at_once_store_what_one_at_a_time_stores(tiny_tasks, tmp_p
               "qpos": jnp.zeros((n, 81, 6)), "goal": goals, "success": idx % 2 == 0}
     return fn
 
-  monkeypatch.setattr(mixed, "compile_tasks", lambda e, *a, **k: (
-      {t: program(i, t) for i, t in enumerate(e)}, 0.0))
+  monkeypatch.setattr(mixed, "start_compiles", lambda e, *a, **k: generate.Programs.ready(
+      {t: program(i, t) for i, t in enumerate(e)}))
   got = {}
   for n in (2, 1):
     threads.clear()
@@ -356,12 +357,13 @@ def test_compile_only_compiles_the_programs_a_run_uses_and_writes_nothing(tiny_t
                                                                           monkeypatch):
   from unipi_jax.data import generate
   seen = []
-  real = generate.compile_batch_fns
-  def record(jobs, *a, **kw):
-    seen.append({t: (int(j[1]), int(j[2]), np.asarray(j[3]).shape, j[4], kw.get("processes"))
-                 for t, j in jobs.items()})
-    return real(jobs, *a, **kw)
-  monkeypatch.setattr(generate, "compile_batch_fns", record)
+
+  class Record(generate.Programs):
+    def __init__(self, jobs, threads=None, processes=0):
+      seen.append({t: (int(j[1]), int(j[2]), np.asarray(j[3]).shape, j[4], processes)
+                   for t, j in jobs.items()})
+      super().__init__(jobs, threads, processes)
+  monkeypatch.setattr(generate, "Programs", Record)
   out = str(tmp_path / "d")
   cmd = ["--task", "tiny_turn,tiny_spin", "--episodes", "7", "--out", out, "--frame_stride", "2",
          "--compile_processes", "1", *ARGS]
@@ -383,3 +385,61 @@ def test_compile_only_compiles_the_programs_a_run_uses_and_writes_nothing(tiny_t
                         "--compile_processes", "1", "--compile_only"])
   with pytest.raises(ValueError, match=r"--compile_processes 0; expected a mixed dataset"):
     generate_data.main(cmd[:-len(ARGS) - 2] + ARGS + ["--compile_only"])
+
+
+def test_a_task_is_written_while_another_still_compiles(tiny_tasks, tmp_path, monkeypatch,
+                                                        capsys):
+  """Each task starts as soon as its own program is ready: tiny_spin's compile (a stand-in)
+  finishes only once tiny_turn's episodes are being made, which waiting for every program
+  first would never allow."""
+  import threading
+  import jax.numpy as jnp
+  from unipi_jax.data import generate
+  envs = mixed.make_envs("tiny_turn,tiny_spin", (12, 16))
+  turn_ran = threading.Event()
+
+  def program(k, on_call=None):
+    def fn(key, idx, goals):
+      if on_call:
+        on_call.set()
+      n = idx.shape[0]
+      v = (idx + 100 * k).astype(jnp.uint8)[:, None, None, None, None]
+      return {"frames": jnp.broadcast_to(v, (n, 81, 12, 16, 3)), "actions": jnp.zeros((n, 80, 7)),
+              "qpos": jnp.zeros((n, 81, 6)), "goal": goals, "success": idx >= 0}
+    return fn
+
+  def compile_stand_in(env, length, batch_size, goals, frame_stride=1):
+    if env is envs["tiny_spin"]:
+      if not turn_ran.wait(60):
+        raise TimeoutError("tiny_spin's program was waited for before tiny_turn ran")
+      return program(1)
+    return program(0, turn_ran)
+
+  monkeypatch.setattr(generate, "compile_batch_fn", compile_stand_in)
+  timings = {}
+  out = str(tmp_path / "d")
+  m = mixed.write_mixed(envs, 5, out, batch_size=3, episodes_per_shard=2, task_threads=1,
+                        timings=timings)
+  assert m["complete"] and m["episodes"] == 5 and turn_ran.is_set()
+  ready, written = timings["program_ready_s"], timings["written_s"]
+  assert sorted(ready) == sorted(written) == ["tiny_spin", "tiny_turn"]
+  assert ready["tiny_turn"] <= written["tiny_turn"] and ready["tiny_spin"] > ready["tiny_turn"]
+  data = dataset.DemoDataset.open(out).load()
+  assert sorted(set(data["frames"][:, 0, 0, 0, 0].tolist())) == [0, 1, 2, 100, 101]
+  err = capsys.readouterr().out
+  assert "[mixed] tiny_turn: program ready at " in err and "episodes of 2 task(s) written" in err
+
+
+def test_programs_hand_out_each_program_once_and_ready_ones_as_they_are(monkeypatch):
+  from unipi_jax.data import generate
+  calls = []
+  monkeypatch.setattr(generate, "compile_batch_fn", lambda *job: calls.append(job) or job[0])
+  with generate.Programs({"a": ("A", 1, 1, None), "b": ("B", 1, 1, None)}, threads=2) as p:
+    assert "a" in p and "c" not in p and len(p) == 2
+    assert p.get("b") == "B" and p.get("b") == "B" and p.get("a") == "A"
+    assert sorted(p.ready_s) == ["a", "b"] and all(v >= 0 for v in p.ready_s.values())
+  assert sorted(c[0] for c in calls) == ["A", "B"]         # each compiled once
+  ready = generate.Programs.ready({"x": len})
+  assert ready.get("x") is len and ready.ready_s == {"x": 0.0} and "x" in ready
+  with pytest.raises(ValueError, match="processes=-1; expected >= 0"):
+    generate.Programs({}, processes=-1)

@@ -8,6 +8,7 @@ import concurrent.futures
 import dataclasses
 import functools
 import os
+import threading
 import time
 
 import jax
@@ -192,7 +193,8 @@ def compile_batch_fn(env, length, batch_size, goals, frame_stride=1):
 def compile_batch_fns(jobs, threads=None, processes=0):
   """{name: compiled batch fn} of ``jobs`` {name: (env, length, batch_size, goals[,
   frame_stride])} (`compile_batch_fn`), compiled in up to ``threads`` threads at once
-  (default: one per job, at most the CPU count); returns (fns, seconds).
+  (default: one per job, at most the CPU count); returns (fns, seconds): `Programs`, every
+  program waited for.
 
   With ``processes`` > 0 (and JAX's persistent compilation cache on), the jobs of built-in
   environments (`registry.BUILTIN`, which a fresh interpreter has) compile first in up to
@@ -204,23 +206,87 @@ def compile_batch_fns(jobs, threads=None, processes=0):
   t0 = time.perf_counter()
   if not jobs:
     return {}, 0.0
-  if processes < 0:
-    raise ValueError(f"processes={processes}; expected >= 0")
-  compile_one = lambda name: compile_batch_fn(*jobs[name])
-  spawned = _spawn_compiles(jobs, processes) if processes else None
-  if spawned:
-    pool, futures = spawned
-    try:   # this process lowers while the others compile, then loads their programs
-      lowered = {name: lower_batch_fn(*job) for name, job in jobs.items()}
-      _join_compiles(futures)
-    finally:
-      pool.shutdown(wait=True, cancel_futures=True)
-    compile_one = lambda name: lowered[name].compile()
   threads = threads or min(len(jobs), os.cpu_count() or 1)
-  with concurrent.futures.ThreadPoolExecutor(max_workers=threads) as pool:
-    futures = {name: pool.submit(compile_one, name) for name in jobs}
-    fns = {name: f.result() for name, f in futures.items()}
+  with Programs(jobs, threads, processes) as programs:
+    with concurrent.futures.ThreadPoolExecutor(max_workers=threads) as pool:
+      fns = dict(zip(jobs, pool.map(programs.get, jobs)))
   return fns, time.perf_counter() - t0
+
+
+class Programs:
+  """The batch programs of ``jobs`` (as `compile_batch_fns` takes them), all started compiling
+  at once, each handed out by `get` as soon as it is ready: a task can run while the others
+  still compile.
+
+  ``processes`` > 0 (with the persistent cache on): the built-in environments' programs compile
+  in spawned processes (`compile_batch_fns`) while one thread of this process lowers every job
+  in order; `get(name)` waits for its lowering and its process only, then loads the program
+  from the cache (or compiles it
+  there, for a job no process took or one whose process failed). Otherwise every program
+  compiles at once in up to ``threads`` threads (default one per job, at most the CPU count),
+  and `get` waits for its own. ``ready_s[name]``: seconds from the start to the program being
+  ready. Use as a context manager (or `close`): leaving stops the compiles not yet started."""
+
+  def __init__(self, jobs, threads=None, processes=0):
+    if processes < 0:
+      raise ValueError(f"processes={processes}; expected >= 0")
+    self._jobs, self._fns, self.ready_s = dict(jobs), {}, {}
+    self._locks = {name: threading.Lock() for name in self._jobs}
+    self._t0 = time.perf_counter()
+    self._procs, self._pool, self._futures, self._lowered = None, None, {}, {}
+    if processes and self._jobs:
+      self._procs = _spawn_compiles(self._jobs, processes)
+    if self._procs is not None:   # one thread lowers every job, in order, while they compile
+      self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
+      self._lowered = {name: self._pool.submit(lower_batch_fn, *job)
+                       for name, job in self._jobs.items()}
+    if self._procs is None and self._jobs:
+      self._pool = concurrent.futures.ThreadPoolExecutor(
+          max_workers=threads or min(len(self._jobs), os.cpu_count() or 1))
+      self._futures = {name: self._pool.submit(compile_batch_fn, *job)
+                       for name, job in self._jobs.items()}
+
+  @classmethod
+  def ready(cls, fns):
+    """Programs already compiled ({name: fn}), handed out as they are."""
+    programs = cls({})
+    programs._fns = dict(fns)
+    programs._locks = {name: threading.Lock() for name in fns}
+    programs.ready_s = {name: 0.0 for name in fns}
+    return programs
+
+  def __contains__(self, name):
+    return name in self._locks
+
+  def __len__(self):
+    return len(self._locks)
+
+  def get(self, name):
+    """The compiled program of job `name`, once it is ready (thread-safe; compiled once)."""
+    with self._locks[name]:
+      if name not in self._fns:
+        if self._procs is not None:
+          lowered = self._lowered[name].result()         # lowered while its process compiles
+          _, futures = self._procs
+          if name in futures:
+            _join_compiles({name: futures[name]})
+          self._fns[name] = lowered.compile()            # from the cache the process filled
+        else:
+          self._fns[name] = self._futures[name].result()
+        self.ready_s[name] = time.perf_counter() - self._t0
+      return self._fns[name]
+
+  def close(self):
+    """Stops the compiles not yet started and waits for those running (idempotent)."""
+    for pool in (self._pool, self._procs[0] if self._procs else None):
+      if pool is not None:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+  def __enter__(self):
+    return self
+
+  def __exit__(self, *exc):
+    self.close()
 
 
 def _builtin_name(name, env):

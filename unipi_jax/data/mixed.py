@@ -25,6 +25,7 @@ env, as in a single-task dataset with the same seed.
 """
 import concurrent.futures
 import os
+import time
 
 import numpy as np
 
@@ -142,13 +143,12 @@ def _task_summary(name, m):
           "num_shards": m["num_shards"], "goal_size": m["config"].get("goal_size")}
 
 
-def compile_tasks(envs, counts, out_dir, seed, split, batch_size, overwrite=False,
-                  processes=0, frame_stride=1):
-  """The batch programs of the tasks still to generate (a task whose dataset under
-  `out_dir` is complete needs none), compiled at once in threads, or first in up to
-  `processes` processes of their own (`generate.compile_batch_fns`), each rendering every
-  `frame_stride`-th frame only:
-  ({task: compiled fn}, seconds)."""
+def compile_jobs(envs, counts, out_dir, seed, split, batch_size, overwrite=False,
+                 frame_stride=1):
+  """{task: (env, length, batch size, goals, frame_stride)}: the batch programs of the tasks
+  still to generate (a task whose dataset under `out_dir` is complete needs none), each
+  rendering every `frame_stride`-th frame only, checked (demo length, goals) before any
+  compile."""
   jobs = {}
   for t, env in envs.items():
     part = os.path.join(out_dir, TASKS_DIR, t)
@@ -160,23 +160,42 @@ def compile_tasks(envs, counts, out_dir, seed, split, batch_size, overwrite=Fals
     goals = generate.demo_goal_fn(env, seed, split)(np.arange(bs, dtype=np.int32))
     env.check_goals(goals)               # a task's bad goals fail before any compile
     jobs[t] = (env, length, bs, goals, frame_stride)
+  return jobs
+
+
+def start_compiles(envs, counts, out_dir, seed, split, batch_size, overwrite=False,
+                   processes=0, frame_stride=1):
+  """`generate.Programs` of `compile_jobs`: every task's program starts compiling now (in
+  threads, or first in up to `processes` processes of their own), and each is handed out as
+  soon as it is ready."""
+  jobs = compile_jobs(envs, counts, out_dir, seed, split, batch_size, overwrite, frame_stride)
+  return generate.Programs(jobs, processes=processes)
+
+
+def compile_tasks(envs, counts, out_dir, seed, split, batch_size, overwrite=False,
+                  processes=0, frame_stride=1):
+  """The programs of `compile_jobs`, every one waited for (`generate.compile_batch_fns`):
+  ({task: compiled fn}, seconds)."""
+  jobs = compile_jobs(envs, counts, out_dir, seed, split, batch_size, overwrite, frame_stride)
   return generate.compile_batch_fns(jobs, processes=processes)
 
 
 def write_mixed(envs, episodes, out_dir, seed=0, *, split=None, batch_size=64,
                 episodes_per_shard=1024, overwrite=False, progress=True, compress=True,
                 frame_stride=1, extra_vocabulary=(), writers=writer.DEFAULT_WRITERS,
-                compile_processes=0, task_threads=DEFAULT_TASK_THREADS):
+                compile_processes=0, task_threads=DEFAULT_TASK_THREADS, timings=None):
   """Writes `episodes` demos of the tasks `envs` ({task name: env}) into one dataset.
 
   Resumable (a rerun continues each task where it stopped) and atomic; `overwrite` starts
   afresh. `split` None draws each task's goals from its config's split. The tasks' batch
-  programs compile at once, in threads, before any is run (`compile_tasks`; with
-  `compile_processes` > 0 and a persistent compilation cache, first in that many processes
-  of their own, which a GPU machine needs to compile several tasks at once); `writers`
-  threads write each task's shards while its next shard is generated, and `task_threads`
-  tasks are written at once (each task's files are the same either way). Returns the
-  manifest (its "tasks" hold each task's episodes, oracle success rate and env config).
+  programs start compiling at once, in threads (`start_compiles`; with `compile_processes` >
+  0 and a persistent compilation cache, first in that many processes of their own, which a
+  GPU machine needs to compile several tasks at once), and each task is written as soon as
+  its own program is ready, while the others still compile; `writers` threads write each
+  task's shards while its next shard is generated, and `task_threads` tasks are written at
+  once (each task's files are the same either way). A dict `timings` gets each task's
+  "program_ready_s" and "written_s" (seconds from the compiles' start). Returns the manifest
+  (its "tasks" hold each task's episodes, oracle success rate and env config).
   """
   tasks, counts = _task_counts("write_mixed", envs, episodes)
   writer.check_writers(writers)          # before the tasks' programs compile
@@ -206,19 +225,39 @@ def write_mixed(envs, episodes, out_dir, seed=0, *, split=None, batch_size=64,
     start = store.new_manifest(env=MIXED, split=split or "default", config=config,
                                episodes=episodes, episodes_per_shard=episodes_per_shard, specs=None)
     atomic.write_json(path, start, sort_keys=True)
-    fns, seconds = compile_tasks(envs, counts, out_dir, seed, split, batch_size, overwrite,
-                                 processes=compile_processes, frame_stride=frame_stride)
-    if fns and progress:
-      print(f"[mixed] compiled the batch programs of {len(fns)} task(s) at once in "
-            f"{seconds:.1f} s", flush=True)
+    t0 = time.perf_counter()
+    programs = start_compiles(envs, counts, out_dir, seed, split, batch_size, overwrite,
+                              processes=compile_processes, frame_stride=frame_stride)
+    if len(programs) and progress:
+      print(f"[mixed] the batch programs of {len(programs)} task(s) compiling at once; each "
+            "task starts as its program is ready", flush=True)
+    written_s = {}
+
     def write_task(t):
-      return generate.write_episodes(
+      fn = None
+      if t in programs:
+        fn = programs.get(t)
+        if progress:
+          print(f"[mixed] {t}: program ready at {programs.ready_s[t]:.1f} s", flush=True)
+      m = generate.write_episodes(
           envs[t], t, split, counts[t], os.path.join(out_dir, TASKS_DIR, t), seed,
           batch_size=batch_size, episodes_per_shard=episodes_per_shard, overwrite=overwrite,
           progress=progress, compress=compress, frame_stride=frame_stride, task=t, width=width,
-          goal_width=goal_width, batch_fn=fns.get(t), writers=writers)
+          goal_width=goal_width, batch_fn=fn, writers=writers)
+      written_s[t] = time.perf_counter() - t0
+      return m
 
-    parts = _in_threads(write_task, tasks, task_threads)
+    with programs:
+      parts = _in_threads(write_task, tasks, task_threads)
+    if timings is not None:
+      timings.update(program_ready_s={t: round(programs.ready_s[t], 2) for t in tasks
+                                      if t in programs.ready_s},
+                     written_s={t: round(written_s[t], 2) for t in tasks if t in programs})
+    if programs.ready_s and progress:
+      print(f"[mixed] {episodes} episodes of {len(tasks)} task(s) written "
+            f"{time.perf_counter() - t0:.1f} s after the compiles started (programs ready at "
+            f"{min(programs.ready_s.values()):.1f}-{max(programs.ready_s.values()):.1f} s)",
+            flush=True)
     manifest = _combine(start, parts, vocab)
     atomic.write_json(os.path.join(out_dir, store.SPLIT),
                       {"tasks": {t: store.read_json(os.path.join(out_dir, TASKS_DIR, t, store.SPLIT))
