@@ -240,7 +240,7 @@ class Programs:
       self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
       self._lowered = {name: self._pool.submit(lower_batch_fn, *job)
                        for name, job in self._jobs.items()}
-    if self._procs is None and self._jobs:
+    elif self._jobs:
       self._pool = concurrent.futures.ThreadPoolExecutor(
           max_workers=threads or min(len(self._jobs), os.cpu_count() or 1))
       self._futures = {name: self._pool.submit(compile_batch_fn, *job)
